@@ -1,0 +1,58 @@
+"""The ``cartpole`` command: one subcommand per module in ``cartpole_ros.commands``."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Order is the order shown by --help.  A module that is missing (a feature not
+# installed) is skipped rather than breaking every other subcommand.
+SUBCOMMANDS = (
+    "design",
+    "launch",
+    "record",
+    "play",
+    "reestimate",
+    "analyze",
+    "plot",
+    "paper",
+    "bench",
+)
+
+
+class UsageError(Exception):
+    """A user error: printed as ``cartpole: error: ...`` with exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="cartpole",
+        description="Cart-inverted-pendulum rig emulator on ROS 2: design, run, record, replay.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in SUBCOMMANDS:
+        try:
+            module = importlib.import_module(f"cartpole_ros.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"cartpole_ros.commands.{name}":
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except UsageError as exc:
+        print(f"cartpole {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
