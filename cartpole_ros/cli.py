@@ -21,8 +21,7 @@ SUBCOMMANDS = (
 )
 
 
-class UsageError(Exception):
-    """A user error: printed as ``cartpole: error: ...`` with exit status 2."""
+from cartpole_ros.errors import CartpoleError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -47,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except UsageError as exc:
+    except CartpoleError as exc:
         print(f"cartpole {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
