@@ -1,0 +1,60 @@
+# cartpole_ros: set up the venv, run the demo, run the tests.
+#   make demo   - sets everything up and runs the main job
+#   make test   - sets everything up and runs the tests (PYTEST_ARGS="-k foo" to filter)
+#   make setup  - only the set-up (idempotent; re-runs pip when requirements.txt or setup.py change)
+#   make clean  - remove build artefacts;  make distclean - also remove .venv
+
+# Never start a ROS process that discovers beyond this machine.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+
+PYTHON ?= python3
+VENV ?= .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.stamp
+PYTEST_ARGS ?=
+# The main job run by `make demo`; switch to e.g. `$(VENV)/bin/cartpole launch ...` later.
+DEMO_CMD ?= $(VENV)/bin/cartpole design
+
+MIN_PY := 3.11
+PYCHECK := import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)
+
+.PHONY: all setup test demo clean distclean
+.DEFAULT_GOAL := demo
+
+setup: $(STAMP)
+	@$(VPY) -m cartpole_ros.ament_env --prefix $(VENV) --quiet
+
+$(STAMP): requirements.txt setup.py setup.cfg package.xml
+	@set -e; \
+	if [ ! -x "$(VPY)" ]; then \
+	  if ! command -v "$(PYTHON)" >/dev/null 2>&1; then \
+	    echo "error: '$(PYTHON)' not found; cartpole_ros needs Python >= $(MIN_PY) (make PYTHON=/path/to/python3.11)" >&2; exit 1; \
+	  fi; \
+	  if ! "$(PYTHON)" -c '$(PYCHECK)'; then \
+	    echo "error: cartpole_ros needs Python >= $(MIN_PY), but $(PYTHON) is $$("$(PYTHON)" --version 2>&1); run: make PYTHON=/path/to/python3.11 $(MAKECMDGOALS)" >&2; exit 1; \
+	  fi; \
+	  echo "creating $(VENV) with $$("$(PYTHON)" --version 2>&1)"; \
+	  "$(PYTHON)" -m venv "$(VENV)" || { echo "error: '$(PYTHON) -m venv' failed (on Debian: apt-get install python3-venv)" >&2; exit 1; }; \
+	fi; \
+	if ! "$(VPY)" -c '$(PYCHECK)'; then \
+	  echo "error: $(VENV) runs $$("$(VPY)" --version 2>&1); cartpole_ros needs Python >= $(MIN_PY): make distclean, then make PYTHON=/path/to/python3.11 setup" >&2; exit 1; \
+	fi
+	$(VPY) -m pip install -q -r requirements.txt
+	$(VPY) -m pip install -q -e . --no-deps
+	@touch $(VENV)/COLCON_IGNORE
+	@touch $@
+
+test: setup
+	$(VPY) -m pytest -q test $(PYTEST_ARGS)
+
+demo: setup
+	$(DEMO_CMD)
+
+all: test
+
+clean:
+	rm -rf build install log .pytest_cache *.egg-info $(STAMP)
+	find . -path ./$(VENV) -prune -o -name __pycache__ -type d -prune -exec rm -rf {} +
+
+distclean: clean
+	rm -rf $(VENV)
