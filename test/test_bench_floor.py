@@ -1,0 +1,85 @@
+"""The timing floor ring (issue 5 item 3a): runs, measures, and always cleans up."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+
+import pytest
+
+from cartpole_ros.bench.floor import FloorError, parse_cpu_list, run_floor
+from cartpole_ros.bench.stats import percentile
+
+DOMAIN_ID = 62  # this file's own ROS_DOMAIN_ID (bench range 60-69)
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        pass
+    else:
+        return False
+    try:
+        os.killpg(pid, 0)  # each child leads its own process group
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def test_percentile_matches_linear_definition():
+    data = [5.0, 1.0, 3.0, 2.0, 4.0]
+    assert percentile(data, 0) == 1.0
+    assert percentile(data, 50) == 3.0
+    assert percentile(data, 100) == 5.0
+    assert percentile(data, 25) == 2.0
+    assert percentile([1.0, 2.0], 99) == pytest.approx(1.99)
+    assert percentile([7.0], 99) == 7.0
+    with pytest.raises(ValueError):
+        percentile([], 50)
+    with pytest.raises(ValueError):
+        percentile(data, 101)
+
+
+def test_parse_cpu_list():
+    assert parse_cpu_list(None) is None
+    assert parse_cpu_list("") is None
+    assert parse_cpu_list("0") == {0}
+    assert parse_cpu_list("0,1") == {0, 1}
+    assert parse_cpu_list("0-2") == {0, 1, 2}
+    assert parse_cpu_list([1]) == {1}
+    with pytest.raises(ValueError):
+        parse_cpu_list("1-0")
+
+
+def test_floor_ring_measures_and_cleans_up():
+    seen: dict = {}
+    res = run_floor(200, 3, domain_id=DOMAIN_ID, on_started=seen.update)
+    assert res["floor_samples"] > 300
+    for key in ("floor_p50_ms", "floor_p99_ms", "floor_max_ms"):
+        assert math.isfinite(res[key]) and res[key] > 0, (key, res[key])
+    assert res["floor_p50_ms"] <= res["floor_p99_ms"] <= res["floor_max_ms"]
+    assert 0.0 <= res["floor_missed_period_pct"] <= 100.0
+    assert set(res["floor_cpu_pct"]) == {"plant", "observer", "controller"}
+    assert all(math.isfinite(v) and v >= 0 for v in res["floor_cpu_pct"].values())
+    assert set(seen) == {"plant", "observer", "controller"}
+    assert res["pids"] == seen
+    for role, pid in seen.items():
+        assert _gone(pid), f"{role} (pid {pid}) still running"
+
+
+@pytest.mark.parametrize("victim", ["observer", "plant"])
+def test_floor_cleans_up_when_a_child_dies(victim):
+    seen: dict = {}
+
+    def kill_victim(pids):
+        seen.update(pids)
+        os.kill(pids[victim], signal.SIGKILL)
+
+    with pytest.raises(FloorError, match=victim):
+        run_floor(200, 3, domain_id=DOMAIN_ID, warmup_s=0.2, grace_s=2.0,
+                  on_window_start=kill_victim)
+    assert set(seen) == {"plant", "observer", "controller"}
+    for role, pid in seen.items():
+        assert _gone(pid), f"{role} (pid {pid}) still running"
