@@ -174,6 +174,35 @@ def test_requirements_exact_pins_without_self():
     assert {"colcon_core", "colcon_ros", "pytest"} <= names
 
 
+def _norm(name: str) -> str:
+    return re.sub(r"[-_.]+", "_", name).lower()
+
+
+def test_requirements_are_installable_and_match_the_venv():
+    """Each pin is what this interpreter has, and none ships inside another wheel (pip can't fetch those)."""
+    import importlib.metadata as md
+
+    pins = {}
+    for line in (REPO / "requirements.txt").read_text().splitlines():
+        line = line.strip()
+        if line and not line.startswith("#"):
+            name, _, version = line.partition("==")
+            pins[_norm(name)] = version
+    installed = {}
+    embedded = {}
+    for dist in md.distributions():
+        installed.setdefault(_norm(dist.metadata["Name"]), dist.version)
+        own = Path(getattr(dist, "_path", "")).name
+        for f in dist.files or []:
+            top = f.parts[0] if f.parts else ""
+            if top.endswith((".egg-info", ".dist-info")) and top != own:
+                embedded[_norm(top.split("-")[0])] = dist.metadata["Name"]
+    inside = {n: embedded[n] for n in pins if n in embedded}
+    assert not inside, f"requirements.txt pins distributions that ship inside another wheel: {inside}"
+    wrong = {n: (v, installed.get(n)) for n, v in pins.items() if installed.get(n) != v}
+    assert not wrong, f"requirements.txt pin != installed version (pin, installed): {wrong}"
+
+
 def test_readme_opens_with_make_demo_and_make_test():
     text = (REPO / "README.md").read_text()
     lines = [l for l in text.splitlines() if l.strip()]
