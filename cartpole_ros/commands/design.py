@@ -1,0 +1,67 @@
+"""``cartpole design``: the paper's design from a rig file; report, JSON or a gains file."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from cartpole_ros.design import DEFAULT_OBSERVER_POLES, DEFAULT_Q, DEFAULT_R, DEFAULT_RATE_HZ, design, parse_floats
+from cartpole_ros.errors import CartpoleError
+from cartpole_ros.gains import write_gains
+from cartpole_ros.report import design_json, render_report
+from cartpole_ros.rig import default_rig_path, load_rig, rig_file_hash
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "design",
+        help="compute K, Nbar, L from the rig; print the paper-vs-computed report",
+        description="LQR state feedback, pre-gain and observer for the rig, continuous and discrete "
+        "(see docs/design.md). Prints a report comparing with the paper; --json prints the design; "
+        "-o writes the ROS 2 parameter file the nodes load.",
+    )
+    p.add_argument("--rig", metavar="FILE", help="rig parameter file (default: config/rig.yaml of the package)")
+    p.add_argument("--q", metavar="q1,q2,q3,q4", default=",".join(f"{v:g}" for v in DEFAULT_Q),
+                   help="diagonal of Q: weights on x, theta, xdot, thetadot (default %(default)s)")
+    p.add_argument("--r", metavar="R", type=float, default=DEFAULT_R, help="weight R on v_a^2 (default %(default)s)")
+    p.add_argument("--observer-poles", metavar="p1,p2,p3,p4",
+                   default=",".join(f"{v:g}" for v in DEFAULT_OBSERVER_POLES),
+                   help="continuous observer poles, rad/s (default %(default)s)")
+    p.add_argument("--observer", choices=("place", "kalman"), default="place",
+                   help="Luenberger by pole placement (default) or steady-state Kalman (LQE)")
+    p.add_argument("--rate", metavar="HZ", type=float, default=DEFAULT_RATE_HZ,
+                   help="loop rate for the discrete design, Hz (default %(default)s)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
+    p.add_argument("-o", "--output", metavar="FILE", help="write the ROS 2 parameter file (gains.yaml) here")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    rig_path = args.rig or str(default_rig_path())
+    rig = load_rig(rig_path)
+    q = parse_floats(args.q, 4, "--q")
+    poles = parse_floats(args.observer_poles, 4, "--observer-poles")
+    d = design(rig, q, args.r, poles, args.rate, args.observer)
+    if args.output:
+        try:
+            write_gains(d, args.output, rig_file=_display_path(rig_path), rig_sha256=rig_file_hash(rig_path))
+        except OSError as exc:
+            raise CartpoleError(f"{args.output}: cannot write gains file: {exc.strerror or exc}") from None
+        print(f"wrote {args.output}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(design_json(d)))
+    elif not args.output:
+        print(render_report(d, _display_path(rig_path)), end="")
+    return 0
+
+
+def _display_path(path: str) -> str:
+    """Rig path as recorded: relative to the package root when it is the shipped file."""
+    from pathlib import Path
+
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(default_rig_path().resolve().parent.parent))
+    except (ValueError, CartpoleError):
+        return str(path)

@@ -1,0 +1,178 @@
+"""The ROS 2 parameter file the nodes load (``config/gains.yaml``), no rclpy.
+
+Layout (``node_name: ros__parameters:``; matrices flattened row-major, since
+ROS parameters are flat arrays)::
+
+    /**:                    design record, read by every node (read-only)
+      ros__parameters:
+        design: {q, r, observer_poles, rate_hz, rig_file, rig_sha256, observer, K_continuous, Nbar_continuous, L_continuous}
+        rig:    {...every key of config/rig.yaml...}
+        Ad: [16], Bd: [4], C: [8]     discrete model at rate_hz (ZOH)
+        rate_hz: loop rate
+    plant_node:      {sensor_rate_hz, physics_rate_hz, initial_state, command_timeout_s, noise_seed}
+    observer_node:   {L: [8] discrete predictor gain (eig(Ad - L C) = exp(p Ts)), initial_estimate}
+    controller_node: {K: [4] discrete LQR gain, Nbar, reference, theta_trip_rad, estimate_timeout_s}
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from cartpole_ros.design import Design
+from cartpole_ros.errors import CartpoleError
+from cartpole_ros.rig import FIELDS as RIG_FIELDS
+
+GLOBAL = "/**"
+NODES = ("plant_node", "observer_node", "controller_node")
+
+PLANT_DEFAULTS = {
+    "physics_rate_hz": 5000.0,
+    "initial_state": [0.0, 0.02, 0.0, 0.0],
+    "command_timeout_s": 0.05,
+    "noise_seed": 0,
+}
+OBSERVER_DEFAULTS = {"initial_estimate": [0.0, 0.0, 0.0, 0.0]}
+CONTROLLER_DEFAULTS = {"reference": 0.0, "theta_trip_rad": 0.35, "estimate_timeout_s": 0.05}
+
+
+def _flat(matrix) -> list[float]:
+    return [float(v) for v in np.asarray(matrix, dtype=float).ravel()]
+
+
+def gains_document(design: Design, rig_file: str, rig_sha256: str) -> dict:
+    """The parameter-file mapping for ``design`` (see module docstring)."""
+    d = design
+    return {
+        GLOBAL: {
+            "ros__parameters": {
+                "rate_hz": d.rate_hz,
+                "rig": {k: (int(v) if k.startswith("encoder_counts") else float(v)) for k, v in d.rig.as_dict().items()},
+                "Ad": _flat(d.Ad),
+                "Bd": _flat(d.Bd),
+                "C": _flat(d.C),
+                "design": {
+                    "q": [float(v) for v in d.q],
+                    "r": d.r,
+                    "observer": d.observer_kind,
+                    "observer_poles": [float(v) for v in d.observer_poles],
+                    "rig_file": rig_file,
+                    "rig_sha256": rig_sha256,
+                    "K_continuous": _flat(d.K),
+                    "Nbar_continuous": float(d.Nbar),
+                    "L_continuous": _flat(d.L),
+                    "discretisation": "ZOH; K by dlqr(Ad, Bd, Q*Ts, R*Ts); L places eig(Ad - L C) at exp(p*Ts)",
+                },
+            }
+        },
+        "plant_node": {"ros__parameters": {"sensor_rate_hz": d.rate_hz, **PLANT_DEFAULTS}},
+        "observer_node": {"ros__parameters": {"L": _flat(d.Lp), **OBSERVER_DEFAULTS}},
+        "controller_node": {"ros__parameters": {"K": _flat(d.Kd), "Nbar": float(d.Nbar_d), **CONTROLLER_DEFAULTS}},
+    }
+
+
+HEADER = """\
+# ROS 2 parameter file for the cartpole_ros nodes, written by `cartpole design -o`.
+# Do not edit the gains by hand: re-run the design (the record under /** says how
+# this file was made). K and L here are the DISCRETE gains for rate_hz; the
+# continuous design is recorded under design.*. Matrices are row-major.
+"""
+
+
+def dump_gains(document: dict) -> str:
+    return HEADER + yaml.safe_dump(document, sort_keys=False, default_flow_style=None, width=120)
+
+
+def write_gains(design: Design, path: str | os.PathLike, rig_file: str, rig_sha256: str) -> None:
+    Path(path).write_text(dump_gains(gains_document(design, rig_file, rig_sha256)))
+
+
+def _section(doc: dict, name: str, source: str) -> dict:
+    block = doc.get(name)
+    if not isinstance(block, dict) or not isinstance(block.get("ros__parameters"), dict):
+        raise CartpoleError(f"{source}: missing '{name}: ros__parameters:' section")
+    return block["ros__parameters"]
+
+
+def _vector(params: dict, key: str, n: int, source: str) -> np.ndarray:
+    if key not in params:
+        raise CartpoleError(f"{source}: missing parameter '{key}'")
+    value = params[key]
+    if not isinstance(value, list) or len(value) != n:
+        got = len(value) if isinstance(value, list) else type(value).__name__
+        raise CartpoleError(f"{source}: parameter '{key}' must be a list of {n} numbers, got {got}")
+    try:
+        arr = np.array([float(v) for v in value])
+    except (TypeError, ValueError):
+        raise CartpoleError(f"{source}: parameter '{key}' has a non-numeric entry") from None
+    if not np.all(np.isfinite(arr)):
+        raise CartpoleError(f"{source}: parameter '{key}' has a non-finite entry")
+    return arr
+
+
+def _scalar(params: dict, key: str, source: str) -> float:
+    if key not in params:
+        raise CartpoleError(f"{source}: missing parameter '{key}'")
+    value = params[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise CartpoleError(f"{source}: parameter '{key}' must be a finite number, got {value!r}")
+    return float(value)
+
+
+def load_gains(path: str | os.PathLike) -> dict:
+    """Read a gains file for offline use (re-estimation, analysis).
+
+    Returns a dict with ``Ad (4,4), Bd (4,1), C (2,4), L (4,2), K (4,), Nbar,
+    rate_hz, voltage_limit, rig (dict)``.  Raises CartpoleError naming the file
+    and the parameter when something is missing, malformed or unstable.
+    """
+    source = str(path)
+    try:
+        doc = yaml.safe_load(Path(path).read_text())
+    except OSError as exc:
+        raise CartpoleError(f"{source}: cannot read gains file: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise CartpoleError(f"{source}: malformed YAML: {exc}".replace("\n", " ")) from None
+    if not isinstance(doc, dict):
+        raise CartpoleError(f"{source}: expected a ROS 2 parameter file (a mapping of node names)")
+    common = _section(doc, GLOBAL, source)
+    obs = _section(doc, "observer_node", source)
+    ctl = _section(doc, "controller_node", source)
+    rig = common.get("rig")
+    if not isinstance(rig, dict) or set(rig) != set(RIG_FIELDS):
+        raise CartpoleError(f"{source}: '/**' rig block must hold exactly the keys of config/rig.yaml")
+    out = {
+        "Ad": _vector(common, "Ad", 16, source).reshape(4, 4),
+        "Bd": _vector(common, "Bd", 4, source).reshape(4, 1),
+        "C": _vector(common, "C", 8, source).reshape(2, 4),
+        "rate_hz": _scalar(common, "rate_hz", source),
+        "L": _vector(obs, "L", 8, source).reshape(4, 2),
+        "K": _vector(ctl, "K", 4, source),
+        "Nbar": _scalar(ctl, "Nbar", source),
+        "rig": rig,
+        "voltage_limit": float(rig["voltage_limit"]),
+    }
+    problem = check_observer_gain(out["Ad"], out["C"], out["L"]) or check_feedback_gain(out["Ad"], out["Bd"], out["K"])
+    if problem:
+        raise CartpoleError(f"{source}: {problem}")
+    return out
+
+
+def spectral_radius(matrix: np.ndarray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(matrix))))
+
+
+def check_feedback_gain(Ad: np.ndarray, Bd: np.ndarray, K) -> str | None:
+    """None if ``Ad - Bd K`` is stable (all |eig| < 1), else the reason."""
+    rho = spectral_radius(Ad - np.asarray(Bd).reshape(4, 1) @ np.asarray(K, dtype=float).reshape(1, 4))
+    return None if rho < 1.0 else f"K leaves the discrete closed loop unstable (spectral radius of Ad - Bd K = {rho:.6f} >= 1)"
+
+
+def check_observer_gain(Ad: np.ndarray, C: np.ndarray, L) -> str | None:
+    """None if ``Ad - L C`` is stable, else the reason."""
+    rho = spectral_radius(Ad - np.asarray(L, dtype=float).reshape(4, 2) @ C)
+    return None if rho < 1.0 else f"L leaves the observer error unstable (spectral radius of Ad - L C = {rho:.6f} >= 1)"
