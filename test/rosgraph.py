@@ -1,0 +1,107 @@
+"""Helpers for tests that start real ROS 2 processes.
+
+Every graph test:
+  * runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (nothing leaves loopback);
+  * takes its own ``ROS_DOMAIN_ID`` (:func:`unique_domain_id`), so parallel runs
+    and other developers' graphs do not cross-talk;
+  * starts each process in its own process group and ends it (SIGINT, then
+    SIGTERM, then SIGKILL after a grace period) even when the test fails.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+PYTHON = sys.executable
+BIN = Path(sys.executable).parent
+
+# Domain ids 0-101 are valid on Linux with Fast DDS defaults. Each pytest process
+# takes a block from its pid, then counts up, so two concurrent runs rarely meet.
+_DOMAIN_BLOCKS = [(1, 39), (70, 101)]
+_next_domain = None
+
+
+def unique_domain_id() -> int:
+    """A domain id for one graph; override the base with CARTPOLE_TEST_DOMAIN."""
+    global _next_domain
+    ids = [d for lo, hi in _DOMAIN_BLOCKS for d in range(lo, hi + 1)]
+    if _next_domain is None:
+        base = os.environ.get("CARTPOLE_TEST_DOMAIN")
+        _next_domain = ids.index(int(base)) if base and int(base) in ids else os.getpid() % len(ids)
+    domain = ids[_next_domain % len(ids)]
+    _next_domain += 1
+    return domain
+
+
+def ros_env(domain_id: int, **extra: str) -> dict:
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    env.update(extra)
+    return env
+
+
+def start(cmd: list[str], env: dict, **kw) -> subprocess.Popen:
+    """Start ``cmd`` in its own process group (so the whole tree can be ended)."""
+    return subprocess.Popen(
+        cmd,
+        env=env,
+        cwd=kw.pop("cwd", REPO),
+        stdout=kw.pop("stdout", subprocess.PIPE),
+        stderr=kw.pop("stderr", subprocess.STDOUT),
+        text=True,
+        start_new_session=True,
+        **kw,
+    )
+
+
+def stop(proc: subprocess.Popen, grace: float = 5.0) -> int | None:
+    """SIGINT the group, then SIGTERM, then SIGKILL; returns the exit code."""
+    if proc.poll() is None:
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                proc.wait(timeout=wait)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+    # Children the leader left behind in its group.
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    return proc.returncode
+
+
+@contextmanager
+def processes():
+    """Context manager collecting Popen objects; all are stopped on exit."""
+    started: list[subprocess.Popen] = []
+    try:
+        yield started
+    finally:
+        for proc in reversed(started):
+            stop(proc)
+
+
+def wait_until(predicate, timeout: float, interval: float = 0.05, what: str = "condition"):
+    """Poll ``predicate`` until truthy; raise AssertionError naming ``what`` on timeout."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout:.1f} s waiting for {what}")
