@@ -91,7 +91,7 @@ def _source_files(root: Path) -> list[Path]:
     return [f for f in files if (root / f).is_file() and "__pycache__" not in f.parts]
 
 
-def _assert_layout(prefix: Path, expected_configs: set[str]) -> None:
+def _assert_layout(prefix: Path, expected_configs: set[str], source: Path = REPO) -> None:
     marker = prefix / MARKER
     assert marker.is_file(), f"ament index marker missing: {marker}"
     manifest = prefix / "share" / PKG / "package.xml"
@@ -101,7 +101,7 @@ def _assert_layout(prefix: Path, expected_configs: set[str]) -> None:
     installed = {p.name for p in config_dir.glob("*.yaml")}
     assert installed == expected_configs, f"{config_dir}: {sorted(installed)} != {sorted(expected_configs)}"
     for name in expected_configs:
-        assert (config_dir / name).read_bytes() == (REPO / "config" / name).read_bytes()
+        assert (config_dir / name).read_bytes() == (source / "config" / name).read_bytes()
     for exe in NODES:
         path = prefix / "lib" / PKG / exe
         assert path.is_file(), f"{path} missing"
@@ -271,14 +271,16 @@ def colcon_install(tmp_path_factory) -> Path:
 
 @pytest.mark.slow
 def test_colcon_build_installs_ament_layout(colcon_install):
-    _assert_layout(colcon_install, _repo_configs())
+    src = colcon_install.parent / "src" / PKG
+    _assert_layout(colcon_install, {p.name for p in (src / "config").glob("*.yaml")}, source=src)
 
 
 @pytest.mark.slow
 def test_colcon_install_has_every_module(colcon_install):
     site = colcon_install / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
     installed = {p.relative_to(site).as_posix() for p in (site / PKG).rglob("*.py")}
-    source = {p.relative_to(REPO).as_posix() for p in (REPO / PKG).rglob("*.py")
+    src = colcon_install.parent / "src" / PKG  # the snapshot colcon built (others edit REPO meanwhile)
+    source = {p.relative_to(src).as_posix() for p in (src / PKG).rglob("*.py")
               if "__pycache__" not in p.parts}
     missing = sorted(source - installed)
     assert not missing, (
@@ -365,14 +367,41 @@ def ament_target(exe: str) -> str:
     return ament_env.ENTRY_POINTS[exe]
 
 
+def _fake_source(root: Path, with_config: bool = True) -> Path:
+    """A minimal cartpole_ros source tree (package.xml, config/, the package's ament_env) at ROOT."""
+    (root / PKG).mkdir(parents=True)
+    for name in ("__init__.py", "ament_env.py", "errors.py"):
+        if (REPO / PKG / name).is_file():
+            shutil.copy2(REPO / PKG / name, root / PKG / name)
+    shutil.copy2(REPO / "package.xml", root / "package.xml")
+    if with_config:
+        (root / "config").mkdir()
+        (root / "config" / "one.yaml").write_text("a: 1\n")
+        (root / "config" / "two.yaml").write_text("b: 2\n")
+    return root
+
+
 def test_ament_env_switches_between_copy_and_symlink(tmp_path):
+    from cartpole_ros import ament_env
+
+    src = _fake_source(tmp_path / "src")
     prefix = tmp_path / "p"
-    assert _run_ament_env(prefix, "--copy").returncode == 0
-    assert not (prefix / "share" / PKG / "config").is_symlink()
-    assert _run_ament_env(prefix).returncode == 0
-    assert (prefix / "share" / PKG / "config").is_symlink()
-    assert (REPO / "config").exists()  # replacing the copy never touched the source tree
-    _assert_layout(prefix, _repo_configs())
+    config = prefix / "share" / PKG / "config"
+    ament_env.install(prefix, source=src, copy=True)
+    assert config.is_dir() and not config.is_symlink()
+    assert {p.name for p in config.iterdir()} == {"one.yaml", "two.yaml"}
+    (src / "config" / "two.yaml").unlink()  # a copy follows the source on the next run
+    (src / "config" / "three.yaml").write_text("c: 3\n")
+    assert ament_env.install(prefix, source=src, copy=True)
+    assert {p.name for p in config.iterdir()} == {"one.yaml", "three.yaml"}
+    assert ament_env.install(prefix, source=src, copy=True) == []
+    ament_env.install(prefix, source=src)
+    assert config.is_symlink() and config.resolve() == (src / "config").resolve()
+    assert {p.name for p in (src / "config").iterdir()} == {"one.yaml", "three.yaml"}  # source untouched
+    assert ament_env.install(prefix, source=src) == []
+    ament_env.install(prefix, source=src, copy=True)  # and back: replaces the link, not the source
+    assert config.is_dir() and not config.is_symlink()
+    assert (src / "config" / "one.yaml").is_file()
 
 
 def test_ament_env_long_interpreter_path_uses_sh_trampoline(tmp_path):
@@ -411,15 +440,14 @@ def test_venv_prefix_resolves_every_node():
 # ----------------------------------------------------------------------------- share_dir()
 
 
-def _share_dir_in_child(ament_prefix_path: str | None) -> Path:
-    env = _child_env(PYTHONPATH=str(REPO))  # the checkout under test, wherever it is
+def _share_dir_in_child(ament_prefix_path: str | None, source: Path = REPO) -> Path:
+    env = _child_env(PYTHONPATH=str(source))  # import the package from SOURCE
     env.pop("AMENT_PREFIX_PATH", None)
     if ament_prefix_path is not None:
         env["AMENT_PREFIX_PATH"] = ament_prefix_path
-    proc = subprocess.run(
-        [sys.executable, "-c", "from cartpole_ros.ament_env import share_dir; print(share_dir())"],
-        env=env, capture_output=True, text=True, timeout=120, cwd="/",
-    )
+    code = "from cartpole_ros.ament_env import share_dir; print(share_dir())"
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          timeout=120, cwd="/")
     assert proc.returncode == 0, proc.stderr
     return Path(proc.stdout.strip())
 
@@ -433,6 +461,11 @@ def test_share_dir_prefers_the_ament_index(tmp_path):
 
 
 def test_share_dir_falls_back_to_the_source_tree(tmp_path):
-    assert _share_dir_in_child(None) == REPO
-    assert _share_dir_in_child(str(tmp_path)) == REPO
-    assert (REPO / "config").is_dir()
+    src = _fake_source(tmp_path / "src")
+    assert _share_dir_in_child(None, src) == src
+    assert _share_dir_in_child(str(tmp_path / "not_a_prefix"), src) == src
+    # without config/ in the checkout: the interpreter's own prefix, when that has the layout
+    bare = _fake_source(tmp_path / "bare", with_config=False)
+    expected = Path(sys.prefix) / "share" / PKG
+    if expected.is_dir():
+        assert _share_dir_in_child(None, bare) == expected
