@@ -1,0 +1,105 @@
+"""`cartpole design`: report, JSON, gains file; config/gains.yaml must not be stale."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+from cartpole_ros.cli import build_parser
+from cartpole_ros.errors import CartpoleError
+from cartpole_ros.gains import load_gains
+from rosgraph import REPO
+
+
+def cartpole(*args):
+    return subprocess.run([sys.executable, "-m", "cartpole_ros.cli", *args], capture_output=True, text=True, cwd=REPO)
+
+
+def test_shipped_gains_file_is_the_default_design(tmp_path):
+    out = tmp_path / "gains.yaml"
+    proc = cartpole("design", "-o", str(out))
+    assert proc.returncode == 0, proc.stderr
+    shipped = (REPO / "config" / "gains.yaml").read_text()
+    assert out.read_text() == shipped, "config/gains.yaml is stale: run `cartpole design -o config/gains.yaml`"
+
+
+def test_gains_file_content(tmp_path):
+    out = tmp_path / "g.yaml"
+    assert cartpole("design", "--q", "5,1,0,0", "--rate", "250", "-o", str(out)).returncode == 0
+    doc = yaml.safe_load(out.read_text())
+    assert set(doc) == {"/**", "plant_node", "observer_node", "controller_node"}
+    common = doc["/**"]["ros__parameters"]
+    assert common["rate_hz"] == 250.0 and common["design"]["q"] == [5.0, 1.0, 0.0, 0.0]
+    assert common["design"]["observer_poles"] == [-40.0, -41.0, -42.0, -43.0]
+    assert common["design"]["rig_sha256"].startswith("sha256:") and len(common["design"]["rig_sha256"]) == 71
+    assert len(doc["controller_node"]["ros__parameters"]["K"]) == 4
+    g = load_gains(out)
+    assert g["rate_hz"] == 250.0 and g["L"].shape == (4, 2)
+    assert np.max(np.abs(np.linalg.eigvals(g["Ad"] - g["Bd"] @ g["K"].reshape(1, 4)))) < 1
+
+
+def _mutated(tmp_path, fn):
+    doc = yaml.safe_load((REPO / "config" / "gains.yaml").read_text())
+    fn(doc)
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+@pytest.mark.parametrize(
+    "mutate,words",
+    [
+        (lambda d: d["controller_node"]["ros__parameters"].update(K=[1.0, 2.0, 3.0]), "'K' must be a list of 4"),
+        (lambda d: d["controller_node"]["ros__parameters"].update(K=[0.0, 0.0, 0.0, 0.0]), "K leaves the discrete closed loop unstable"),
+        (lambda d: d["observer_node"]["ros__parameters"].update(L=[0.0] * 8), "L leaves the observer error unstable"),
+        (lambda d: d["controller_node"]["ros__parameters"].update(Nbar=float("nan")), "'Nbar' must be a finite number"),
+        (lambda d: d.pop("observer_node"), "observer_node"),
+    ],
+)
+def test_bad_gains_file(tmp_path, mutate, words):
+    with pytest.raises(CartpoleError, match=words):
+        load_gains(_mutated(tmp_path, mutate))
+
+
+def test_malformed_gains_yaml(tmp_path):
+    path = tmp_path / "g.yaml"
+    path.write_text("controller_node: {ros__parameters: {K: [1, 2\n")
+    with pytest.raises(CartpoleError, match="malformed YAML"):
+        load_gains(path)
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--q", "1,1,0"], "--q: expected 4 numbers"),
+        (["--q", "1,a,0,0"], "--q: expected comma-separated numbers"),
+        (["--observer-poles=-40,-41,-42"], "--observer-poles: expected 4"),
+        (["--observer-poles=-40,-41,-42,5"], "observer poles must be 4 finite negative"),
+        (["--r", "0"], "R must be"),
+        (["--rate", "-5"], "loop rate"),
+        (["--rig", "/nonexistent/rig.yaml"], "/nonexistent/rig.yaml: cannot read rig file"),
+    ],
+)
+def test_design_cli_bad_arguments(args, words):
+    proc = cartpole("design", *args)
+    assert proc.returncode == 2
+    assert words in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_report_names_the_misprints():
+    proc = cartpole("design")
+    assert proc.returncode == 0
+    out = proc.stdout
+    for needle in ("Open-loop poles", "5.3573", "5.3622", "Eq. (74) O", "l = 0.25 m", "q1 =   15", "eig(A - LC)"):
+        assert needle in out, needle
+
+
+def test_every_subcommand_has_help():
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    assert "design" in sub.choices
+    for name in sub.choices:
+        proc = cartpole(name, "--help")
+        assert proc.returncode == 0 and "usage: cartpole " + name in proc.stdout, name
