@@ -1,0 +1,107 @@
+"""``cartpole launch``: start the node graph (each node its own process) and supervise it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from cartpole_ros.launcher import NODES, Launcher, format_summary, parse_reference_step
+
+
+def add_launch_arguments(p: argparse.ArgumentParser, duration_default: float | None = None) -> None:
+    """The options shared by ``cartpole launch`` and ``cartpole demo``."""
+    p.add_argument("--params", metavar="FILE",
+                   help="ROS 2 parameter file for the nodes (default: config/gains.yaml of the package)")
+    p.add_argument("--duration", metavar="S", type=float, default=duration_default,
+                   help="stop the nodes after S seconds and exit 0 (simulated seconds with --lockstep)"
+                   + (" (default %(default)s)" if duration_default is not None else "; default: run until Ctrl-C"))
+    p.add_argument("--nodes", metavar="LIST", default=",".join(NODES),
+                   help="comma-separated subset of plant,observer,controller to start here (default: all), "
+                   "e.g. run the plant or a hardware driver on another computer")
+    p.add_argument("--lockstep", action="store_true",
+                   help="deterministic simulated time: the plant publishes /clock and advances one sample "
+                   "only when the command for the previous one has arrived")
+    p.add_argument("--reference-step", metavar="M@S", action="append", default=[], type=_step,
+                   help="publish M metres on /cartpole/reference S seconds after the first sample "
+                   "(repeatable), e.g. 0.5@3")
+    p.add_argument("--cpu-affinity", metavar="LIST", default=None,
+                   help="pin the node processes to these CPUs (e.g. 0, 0-1); default: no pinning "
+                   "(measured on the 2-core bench machine: see docs/architecture.md / the issue 3 report)")
+    p.add_argument("-p", "--param", metavar="NODE:NAME:=VALUE", action="append", default=[],
+                   help="extra parameter for one node, e.g. plant:initial_state:=[0.0,0.05,0.0,0.0] (repeatable)")
+    p.add_argument("--grace", metavar="S", type=float, default=5.0,
+                   help="seconds a node gets to exit after SIGINT before it is killed (default %(default)s)")
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "launch",
+        help="run the plant, observer and controller nodes as separate processes",
+        description="A plain Python launcher (no ROS launch): starts each node as its own OS process with "
+        "the parameter file, prefixes each output line with the node's name, forwards SIGINT/SIGTERM and "
+        "waits for a clean exit (kills after --grace), stops the rest and exits 1 if a node dies, exits 0 "
+        "after --duration. ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST.",
+    )
+    add_launch_arguments(p)
+    p.add_argument("--summary", action="store_true",
+                   help="watch the topics and print a summary at the end (final error, max |theta|, max |u|, latency)")
+    p.add_argument("--json", action="store_true", help="with --summary: print the summary as one JSON line")
+    p.set_defaults(func=run)
+
+
+def _step(text: str):
+    try:
+        return parse_reference_step(text)
+    except Exception as exc:  # noqa: BLE001 - argparse shows the message
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--reference-step: ")) from None
+
+
+def parse_param_overrides(items) -> dict:
+    """['plant:initial_state:=[0,0.05,0,0]'] -> {'plant': {'initial_state': [0, 0.05, 0, 0]}}."""
+    import yaml
+
+    from cartpole_ros.errors import CartpoleError
+    from cartpole_ros.launcher import parse_nodes
+
+    out: dict = {}
+    for item in items:
+        node, sep, rest = item.partition(":")
+        name, sep2, value = rest.partition(":=")
+        if not (sep and sep2 and name):
+            raise CartpoleError(f"-p {item!r}: expected NODE:NAME:=VALUE, e.g. plant:noise_seed:=3")
+        (short,) = parse_nodes(node)
+        try:
+            parsed = yaml.safe_load(value)
+        except yaml.YAMLError:
+            parsed = value
+        out.setdefault(short, {})[name] = parsed
+    return out
+
+
+def launcher_from_args(args: argparse.Namespace, monitor: bool = False) -> Launcher:
+    return Launcher(
+        params=args.params,
+        nodes=args.nodes,
+        duration=args.duration,
+        lockstep=args.lockstep,
+        node_params=parse_param_overrides(args.param),
+        reference_steps=args.reference_step,
+        cpu_affinity=args.cpu_affinity,
+        grace=args.grace,
+        monitor=monitor,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    launcher = launcher_from_args(args, monitor=args.summary)
+    status = launcher.run()
+    if args.summary:
+        summary = launcher.summary() or {}
+        summary["exit_status"] = status
+        if args.json:
+            print(json.dumps(summary))
+        else:
+            print(format_summary(summary))
+    sys.stdout.flush()
+    return status

@@ -1,0 +1,797 @@
+"""A plain Python launcher for the node graph (``cartpole launch``); ROS ``launch`` is not needed.
+
+Each node runs as its own OS process, in its own process group::
+
+    python -m cartpole_ros.nodes.<name>_node --ros-args --params-file FILE [-p key:=value ...]
+
+Every line a node prints (stdout and stderr, merged) is copied to the launcher's
+output prefixed with the node's name (``[plant_node] ...``) by one reader thread
+per node.  The launcher's own lines are prefixed ``[launch]``.
+
+Lifetime
+  * ``--duration S`` elapsed (wall seconds; simulated seconds from ``/clock`` in
+    lockstep mode) -> the nodes are stopped, exit status 0;
+  * SIGINT / SIGTERM to the launcher -> forwarded (as SIGINT) to every node's
+    process group; the launcher waits ``grace`` seconds for a clean exit, then
+    SIGTERM, then SIGKILL; exit status 0 when every node exited cleanly;
+  * a node exits on its own (crash, refused parameters, killed) -> the others are
+    stopped the same way, exit status 1.
+  Nothing is left behind: after its leader exits, each process group gets a SIGKILL.
+
+``ROS_AUTOMATIC_DISCOVERY_RANGE`` is set to ``LOCALHOST`` unless the caller's
+environment already sets it.
+
+Reference steps (``--reference-step 0.5@3``) and the run summary are the job of
+:class:`GraphClient`, a small rclpy node inside the launcher process; it is only
+created when it is needed, so ``cartpole launch`` without steps imports no rclpy.
+
+Python API: :class:`Launcher` (start / wait / stop, context manager) and
+:func:`launch` (start, run to the end, return the exit status), used by the
+``launch`` and ``demo`` commands, the tests and the benchmark.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Mapping, Sequence, TextIO
+
+import yaml
+
+from cartpole_ros.errors import CartpoleError
+
+NODES = ("plant", "observer", "controller")
+NODE_MODULE = "cartpole_ros.nodes.{}_node"
+DEFAULT_GRACE_S = 5.0
+# Exit statuses that count as "stopped cleanly" after the launcher asked a node to stop.
+CLEAN_EXIT = {0, -signal.SIGINT, 128 + signal.SIGINT, -signal.SIGTERM, 128 + signal.SIGTERM}
+# Default CPU pinning of the node processes: None = no pinning (see docs in the
+# ``launch`` command's --cpu-affinity help for the measurement behind it).
+DEFAULT_CPU_AFFINITY: str | None = None
+
+TOPIC_JOINT_STATES = "/cartpole/joint_states"
+TOPIC_VOLTAGE = "/cartpole/voltage_cmd"
+TOPIC_ESTIMATE = "/cartpole/state_estimate"
+TOPIC_TRUE_STATE = "/cartpole/true_state"
+TOPIC_REFERENCE = "/cartpole/reference"
+
+
+# ---------------------------------------------------------------------------
+# Argument parsing helpers (shared by the commands)
+# ---------------------------------------------------------------------------
+def node_name(short: str) -> str:
+    return short if short.endswith("_node") else f"{short}_node"
+
+
+def parse_nodes(text: str | Iterable[str] | None) -> tuple[str, ...]:
+    """'plant,observer' -> ('plant', 'observer') in graph order; None -> all three."""
+    if text is None:
+        return NODES
+    items = [t.strip() for t in text.split(",")] if isinstance(text, str) else [str(t).strip() for t in text]
+    chosen = []
+    for item in items:
+        short = item[: -len("_node")] if item.endswith("_node") else item
+        if short not in NODES:
+            raise CartpoleError(f"--nodes: unknown node {item!r} (choose from {', '.join(NODES)})")
+        if short not in chosen:
+            chosen.append(short)
+    if not chosen:
+        raise CartpoleError("--nodes: no node given")
+    return tuple(n for n in NODES if n in chosen)
+
+
+@dataclass(frozen=True)
+class ReferenceStep:
+    value: float  # m
+    at: float  # s after the graph's first sample
+
+    def __str__(self) -> str:
+        return f"{self.value:g}@{self.at:g}"
+
+
+def parse_reference_step(text: str) -> ReferenceStep:
+    """'0.5@3' -> ReferenceStep(0.5 m, at 3 s)."""
+    value_s, sep, at_s = str(text).partition("@")
+    try:
+        if not sep:
+            raise ValueError
+        value, at = float(value_s), float(at_s)
+    except ValueError:
+        raise CartpoleError(f"--reference-step: expected METRES@SECONDS (e.g. 0.5@3), got {text!r}") from None
+    if not (math.isfinite(value) and math.isfinite(at) and at >= 0):
+        raise CartpoleError(f"--reference-step: {text!r} must be finite with a time >= 0")
+    return ReferenceStep(value, at)
+
+
+def parse_cpu_affinity(text: str | Iterable[int] | None) -> set[int] | None:
+    """'0' / '0,1' / '0-1' -> {0, 1}; None, '' or 'none' -> None (no pinning)."""
+    if text is None or (isinstance(text, str) and text.strip().lower() in ("", "none", "off")):
+        return None
+    cpus: set[int] = set()
+    try:
+        if isinstance(text, str):
+            for part in text.split(","):
+                lo, sep, hi = part.strip().partition("-")
+                lo_i, hi_i = int(lo), int(hi) if sep else int(lo)
+                if hi_i < lo_i or lo_i < 0:
+                    raise ValueError
+                cpus.update(range(lo_i, hi_i + 1))
+        else:
+            cpus = {int(c) for c in text}
+    except ValueError:
+        raise CartpoleError(f"--cpu-affinity: bad CPU list {text!r} (e.g. 0 or 0,1 or 0-1)") from None
+    available = os.sched_getaffinity(0)
+    if not cpus or not cpus <= available:
+        raise CartpoleError(
+            f"--cpu-affinity: CPUs {sorted(cpus)} not all available (this process may use {sorted(available)})"
+        )
+    return cpus
+
+
+def format_param(value) -> str:
+    """A Python value as a ``-p name:=value`` literal (YAML flow style)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(format_param(v) for v in value) + "]"
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else (".nan" if value != value else ("-.inf" if value < 0 else ".inf"))
+    return str(value)
+
+
+def default_params_path() -> Path:
+    from cartpole_ros.paths import config_path
+
+    return config_path("gains.yaml")
+
+
+def check_params_file(path: str | os.PathLike, nodes: Sequence[str] = NODES) -> Path:
+    """Refuse a missing or malformed parameter file before any process starts.
+
+    Checks that the file is YAML, a mapping of node names to ``ros__parameters``
+    mappings, and has a section (its own or ``/**``) for every node started.  When
+    the file holds the controller and observer sections the gains are loaded and
+    checked like the nodes do (lengths, finiteness, closed-loop stability).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise CartpoleError(f"{p}: parameter file not found")
+    try:
+        doc = yaml.safe_load(p.read_text())
+    except OSError as exc:
+        raise CartpoleError(f"{p}: cannot read parameter file: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise CartpoleError(f"{p}: malformed YAML: {exc}".replace("\n", " ")) from None
+    if not isinstance(doc, dict) or not doc:
+        raise CartpoleError(f"{p}: not a ROS 2 parameter file (expected a mapping of node names)")
+    for key, block in doc.items():
+        if not isinstance(block, dict) or not isinstance(block.get("ros__parameters"), dict):
+            raise CartpoleError(f"{p}: section {key!r} must hold a 'ros__parameters:' mapping")
+    for short in nodes:
+        name = node_name(short)
+        if name not in doc and f"/{name}" not in doc and "/**" not in doc:
+            raise CartpoleError(f"{p}: no parameters for {name} (no '{name}:' or '/**:' section)")
+    if {"observer_node", "controller_node", "/**"} <= set(doc):
+        from cartpole_ros.gains import load_gains
+
+        load_gains(p)  # raises CartpoleError naming the file and the parameter
+    return p.resolve()
+
+
+# ---------------------------------------------------------------------------
+# The launcher
+# ---------------------------------------------------------------------------
+@dataclass
+class Child:
+    """One started process."""
+
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen
+    reader: threading.Thread | None = None
+    essential: bool = True  # its exit ends the launch
+    returncode: int | None = None
+    stopping: bool = False
+
+
+@dataclass
+class ExtraProcess:
+    """A process started before the nodes (hook for ``--record``: the recorder).
+
+    ``ready_file``: the nodes start only when this file exists (the recorder
+    writes it once it has subscribed), or after ``ready_timeout`` s with an error.
+    """
+
+    name: str
+    argv: list[str]
+    ready_file: str | None = None
+    ready_timeout: float = 30.0
+    essential: bool = True
+
+
+class Launcher:
+    """Start the nodes, copy their output with prefixes, stop them all.
+
+    Parameters
+    ----------
+    params : parameter file (default: the shipped config/gains.yaml); checked first
+    nodes : subset of ("plant", "observer", "controller") to start
+    duration : stop after this many seconds (None: until a signal or a node exits);
+        wall seconds, or simulated seconds when ``lockstep`` (read from /clock by the
+        graph client)
+    lockstep : pass ``lockstep:=true`` (and ``use_sim_time:=true`` to the observer
+        and controller) for deterministic simulated-time runs
+    node_params : {"plant": {"initial_state": [0, 0.02, 0, 0]}, ...} extra ``-p`` overrides
+    reference_steps : ReferenceSteps published on /cartpole/reference by the graph client
+    cpu_affinity : CPU list ("0", {0}) the node processes are pinned to, None = no pinning
+    env : environment of the nodes (default: os.environ); ROS_AUTOMATIC_DISCOVERY_RANGE
+        is set to LOCALHOST unless present
+    output : stream for the prefixed lines (default sys.stdout)
+    grace : seconds a node gets to exit after SIGINT before SIGTERM/SIGKILL
+    commands : {"plant": [argv...]} replaces a node's command (stand-ins in tests)
+    extra : ExtraProcess list started before the nodes (the recorder hook)
+    monitor : create the graph client even without steps (to collect a summary)
+    """
+
+    def __init__(
+        self,
+        params: str | os.PathLike | None = None,
+        nodes: Sequence[str] | str | None = None,
+        duration: float | None = None,
+        lockstep: bool = False,
+        node_params: Mapping[str, Mapping[str, object]] | None = None,
+        reference_steps: Sequence[ReferenceStep | str] = (),
+        cpu_affinity: str | Iterable[int] | None = DEFAULT_CPU_AFFINITY,
+        env: Mapping[str, str] | None = None,
+        output: TextIO | None = None,
+        grace: float = DEFAULT_GRACE_S,
+        commands: Mapping[str, Sequence[str]] | None = None,
+        extra: Sequence[ExtraProcess] = (),
+        monitor: bool = False,
+        python: str = sys.executable,
+    ):
+        self.nodes = parse_nodes(nodes)
+        self.commands = {k[: -len("_node")] if k.endswith("_node") else k: list(v) for k, v in (commands or {}).items()}
+        needs_params = [n for n in self.nodes if n not in self.commands]
+        if needs_params or params is not None:
+            path = params if params is not None else default_params_path()
+            self.params = check_params_file(path, needs_params or self.nodes)
+        else:
+            self.params = None
+        if duration is not None and not (math.isfinite(duration) and duration > 0):
+            raise CartpoleError(f"--duration must be a positive number of seconds, got {duration}")
+        self.duration = duration
+        self.lockstep = bool(lockstep)
+        self.node_params = {node_name(k)[: -len("_node")]: dict(v) for k, v in (node_params or {}).items()}
+        for key in self.node_params:
+            if key not in NODES:
+                raise CartpoleError(f"node_params: unknown node {key!r}")
+        self.reference_steps = tuple(
+            s if isinstance(s, ReferenceStep) else parse_reference_step(s) for s in reference_steps
+        )
+        self.cpus = parse_cpu_affinity(cpu_affinity)
+        self.env = dict(os.environ if env is None else env)
+        self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        self.env.setdefault("PYTHONUNBUFFERED", "1")
+        self.env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+        self.output = output if output is not None else sys.stdout
+        self.grace = float(grace)
+        self.extra = list(extra)
+        self.python = python
+        self.children: list[Child] = []
+        self.client = None  # GraphClient, when steps / monitor / lockstep duration need one
+        self._want_client = bool(self.reference_steps) or monitor or (self.lockstep and duration is not None)
+        self._out_lock = threading.Lock()
+        self._stop_requested: str | None = None
+        self._signals = 0
+        self._started_at: float | None = None
+        self.failed: str | None = None  # why the launch failed, once it has
+        self.exit_status: int | None = None
+
+    # -- commands ------------------------------------------------------------
+    def node_argv(self, short: str) -> list[str]:
+        if short in self.commands:
+            return list(self.commands[short])
+        name = node_name(short)
+        argv = [self.python, "-m", NODE_MODULE.format(short), "--ros-args", "--params-file", str(self.params)]
+        overrides: dict[str, object] = {}
+        if self.lockstep:
+            overrides["lockstep"] = True
+            if short != "plant":
+                overrides["use_sim_time"] = True
+        overrides.update(self.node_params.get(short, {}))
+        for key, value in overrides.items():
+            argv += ["-p", f"{key}:={format_param(value)}"]
+        del name
+        return argv
+
+    # -- output --------------------------------------------------------------
+    def log(self, text: str) -> None:
+        self._emit("launch", text)
+
+    def _emit(self, name: str, text: str) -> None:
+        with self._out_lock:
+            try:
+                self.output.write(f"[{name}] {text}\n")
+                self.output.flush()
+            except (ValueError, OSError):  # output closed (e.g. a broken pipe): keep running
+                pass
+
+    def _read(self, child: Child) -> None:
+        stream = child.proc.stdout
+        assert stream is not None
+        for raw in iter(stream.readline, b""):
+            self._emit(child.name, raw.decode("utf-8", "replace").rstrip("\r\n"))
+        stream.close()
+
+    # -- start ---------------------------------------------------------------
+    def _spawn(self, name: str, argv: list[str], essential: bool) -> Child:
+        try:
+            proc = subprocess.Popen(
+                argv,
+                env=self.env,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,  # own process group: a terminal Ctrl-C reaches only the launcher
+            )
+        except OSError as exc:
+            raise CartpoleError(f"cannot start {name} ({argv[0]}): {exc.strerror or exc}") from None
+        if self.cpus is not None:
+            # Popen returns after exec: the child is a single-threaded interpreter
+            # still starting up, so every thread it makes later inherits the mask.
+            try:
+                os.sched_setaffinity(proc.pid, self.cpus)
+            except OSError:
+                pass
+        child = Child(name, argv, proc, essential=essential)
+        child.reader = threading.Thread(target=self._read, args=(child,), name=f"read-{name}", daemon=True)
+        child.reader.start()
+        self.children.append(child)
+        self.log(f"started {name} (pid {proc.pid})" + (f" on CPUs {_cpus(self.cpus)}" if self.cpus else ""))
+        return child
+
+    def start(self) -> "Launcher":
+        if self.children:
+            raise RuntimeError("already started")
+        self._started_at = time.monotonic()
+        try:
+            for extra in self.extra:
+                if extra.ready_file:
+                    Path(extra.ready_file).unlink(missing_ok=True)
+                self._spawn(extra.name, list(extra.argv), extra.essential)
+                if extra.ready_file:
+                    self._wait_ready(extra)
+            if self._want_client:
+                self.client = GraphClient(self.env, self.reference_steps, log=self.log, lockstep=self.lockstep)
+                self.client.start()
+            for short in self.nodes:
+                self._spawn(node_name(short), self.node_argv(short), True)
+        except BaseException:
+            self.stop()
+            raise
+        self._started_at = time.monotonic()
+        return self
+
+    def _wait_ready(self, extra: ExtraProcess) -> None:
+        deadline = time.monotonic() + extra.ready_timeout
+        child = self.children[-1]
+        while not Path(extra.ready_file).exists():
+            if child.proc.poll() is not None:
+                raise CartpoleError(f"{extra.name} exited with status {child.proc.returncode} before it was ready")
+            if time.monotonic() > deadline:
+                raise CartpoleError(f"{extra.name} not ready after {extra.ready_timeout:g} s (no {extra.ready_file})")
+            time.sleep(0.05)
+
+    # -- run -----------------------------------------------------------------
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """Ask :meth:`wait` to stop the graph (thread- and signal-safe)."""
+        self._signals += 1
+        if self._stop_requested is None:
+            self._stop_requested = reason
+
+    def elapsed(self) -> float:
+        """Seconds the run has lasted: simulated (lockstep, from /clock) or wall."""
+        if self.lockstep and self.client is not None:
+            return self.client.sim_elapsed()
+        return 0.0 if self._started_at is None else time.monotonic() - self._started_at
+
+    def poll(self) -> Child | None:
+        """The first essential child that has exited on its own, if any."""
+        for child in self.children:
+            if child.returncode is None and child.proc.poll() is not None:
+                child.returncode = child.proc.returncode
+                if not child.stopping and child.essential:
+                    return child
+        return None
+
+    def wait(self, timeout: float | None = None) -> int:
+        """Run until the duration, a stop request/signal, a node's exit (or ``timeout``
+        wall seconds); stop everything; return the exit status (0 clean, 1 failure)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        status = 0
+        try:
+            while True:
+                dead = self.poll()
+                if dead is not None:
+                    if dead.reader is not None:
+                        dead.reader.join(timeout=1.0)  # its last words before ours
+                    self.failed = f"{dead.name} exited with status {_status(dead.returncode)}"
+                    self.log(f"{self.failed}; stopping the others")
+                    status = 1
+                    break
+                if self._stop_requested is not None:
+                    self.log(f"{self._stop_requested}: stopping the nodes")
+                    break
+                if self.duration is not None and self.elapsed() >= self.duration:
+                    self.log(f"duration {self.duration:g} s reached: stopping the nodes")
+                    break
+                if self.client is not None and self.client.error:
+                    self.failed = self.client.error
+                    self.log(f"graph client failed: {self.failed}; stopping the nodes")
+                    status = 1
+                    break
+                if deadline is not None and time.monotonic() > deadline:
+                    self.log("timeout: stopping the nodes")
+                    status = 1
+                    self.failed = "timeout"
+                    break
+                time.sleep(0.02)
+        finally:
+            clean = self.stop()
+        if status == 0 and not clean:
+            status = 1
+            self.failed = "a node did not exit cleanly when asked to stop"
+        self.exit_status = status
+        return status
+
+    def run(self) -> int:
+        """start() + wait() with SIGINT/SIGTERM forwarded (main thread only)."""
+        restore = {}
+        if threading.current_thread() is threading.main_thread():
+
+            def on_signal(signum, _frame):
+                self.request_stop(f"got {signal.Signals(signum).name}")
+
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                restore[sig] = signal.signal(sig, on_signal)
+        try:
+            self.start()
+            return self.wait()
+        finally:
+            for sig, handler in restore.items():
+                signal.signal(sig, handler)
+
+    # -- stop ----------------------------------------------------------------
+    def stop(self) -> bool:
+        """SIGINT every process group, wait ``grace`` s, then SIGTERM, then SIGKILL.
+
+        Nodes are stopped before the extra processes (the recorder sees the end).
+        Returns True when every process that was still running exited cleanly."""
+        clean = True
+        nodes = [c for c in self.children if c.name.endswith("_node")]
+        others = [c for c in self.children if c not in nodes]
+        for group in (nodes, others):
+            clean &= self._stop_group(group)
+        if self.client is not None:
+            self.client.stop()
+        for child in self.children:
+            _killpg(child.proc.pid, signal.SIGKILL)  # whatever a node left in its group
+            if child.reader is not None:
+                child.reader.join(timeout=2.0)
+        return clean
+
+    def _stop_group(self, group: list[Child]) -> bool:
+        running = [c for c in group if c.proc.poll() is None]
+        for c in group:
+            if c.returncode is None and c.proc.poll() is not None:
+                c.returncode = c.proc.returncode
+        clean = True
+        for c in running:
+            c.stopping = True
+            _killpg(c.proc.pid, signal.SIGINT)
+        signals_before = self._signals
+        deadline = time.monotonic() + self.grace
+        for sig, wait_s in ((None, None), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+            if sig is not None:
+                left = [c for c in running if c.proc.poll() is None]
+                if not left:
+                    break
+                for c in left:
+                    self.log(f"{c.name} did not exit after SIG{'INT' if sig == signal.SIGTERM else 'TERM'}: "
+                             f"sending {signal.Signals(sig).name}")
+                    _killpg(c.proc.pid, sig)
+                    clean = False
+                deadline = time.monotonic() + wait_s
+            while time.monotonic() < deadline and any(c.proc.poll() is None for c in running):
+                if self._signals > signals_before + 1 and sig is None:
+                    break  # a second signal while stopping: no more grace
+                time.sleep(0.02)
+        for c in running:
+            try:
+                c.returncode = c.proc.wait(timeout=1.0)
+            except subprocess.TimeoutExpired:
+                c.returncode = None
+                clean = False
+                continue
+            if c.returncode not in CLEAN_EXIT:
+                clean = False
+                self.log(f"{c.name} exited with status {_status(c.returncode)} while stopping")
+            else:
+                self.log(f"{c.name} stopped (status {_status(c.returncode)})")
+        return clean
+
+    # -- context manager -----------------------------------------------------
+    def __enter__(self) -> "Launcher":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    @property
+    def pids(self) -> dict[str, int]:
+        return {c.name: c.proc.pid for c in self.children}
+
+    def summary(self) -> dict | None:
+        return None if self.client is None else self.client.summary()
+
+
+def launch(**kwargs) -> int:
+    """Build a :class:`Launcher` from keyword arguments and :meth:`Launcher.run` it."""
+    return Launcher(**kwargs).run()
+
+
+def _killpg(pgid: int, sig: int) -> None:
+    try:
+        os.killpg(pgid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def _status(code: int | None) -> str:
+    if code is None:
+        return "unknown"
+    if code < 0:
+        try:
+            return f"{code} ({signal.Signals(-code).name})"
+        except ValueError:
+            return str(code)
+    return str(code)
+
+
+def _cpus(cpus: set[int] | None) -> str:
+    return ",".join(str(c) for c in sorted(cpus or ()))
+
+
+# ---------------------------------------------------------------------------
+# The graph client: reference steps, sim-time duration, the run summary
+# ---------------------------------------------------------------------------
+@dataclass
+class _Series:
+    t: list = field(default_factory=list)
+    a: list = field(default_factory=list)
+    b: list = field(default_factory=list)
+
+
+class GraphClient:
+    """A small rclpy node in the launcher process (its own context, own thread).
+
+    * time base: ``t = stamp - stamp of the first /cartpole/joint_states sample seen``
+      (in lockstep mode the stamps are simulated time);
+    * publishes each ReferenceStep on /cartpole/reference once its time has come
+      (after the controller's subscription is matched, never into the void);
+    * records θ and x from /cartpole/true_state (joint_states when there is no
+      simulator), u from /cartpole/voltage_cmd and the loop latency
+      (receive time - stamp of the sample the command answers; real-time runs only).
+    """
+
+    def __init__(self, env: Mapping[str, str], steps: Sequence[ReferenceStep] = (), log=print,
+                 lockstep: bool = False, node_name_: str = "cartpole_launcher"):
+        self.env = env
+        self.steps = sorted(steps, key=lambda s: s.at)
+        self.log = log
+        self.lockstep = lockstep
+        self.name = node_name_
+        self.error: str | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.t0: float | None = None
+        self.last_t: float = 0.0
+        self.clock_t: float | None = None
+        self.clock_t0: float | None = None
+        self.published: list[tuple[float, float]] = []  # (t, value) actually sent
+        self.reference = 0.0
+        self.true = _Series()  # t, x, theta
+        self.meas = _Series()
+        self.cmd = _Series()  # t, u, latency
+        self.counts = {"joint_states": 0, "voltage_cmd": 0, "true_state": 0, "clock": 0}
+
+    # -- lifecycle -----------------------------------------------------------
+    def start(self, timeout: float = 30.0) -> None:
+        self._thread = threading.Thread(target=self._main, name="graph-client", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout) and self.error is None:
+            self.error = "graph client did not start"
+        if self.error:
+            raise CartpoleError(self.error)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+
+    def _main(self) -> None:
+        try:
+            self._spin()
+        except Exception as exc:  # noqa: BLE001 - reported through self.error, the launcher stops
+            self.error = f"{type(exc).__name__}: {exc}"
+            self._ready.set()
+
+    def _spin(self) -> None:
+        # The client lives in the launcher's process: the nodes' domain (an init
+        # argument) and discovery range (read from the environment by the RMW).
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = self.env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        domain = self.env.get("ROS_DOMAIN_ID", "").strip()
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, DurabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64
+
+        ctx = rclpy.Context()
+        rclpy.init(args=[], context=ctx, domain_id=int(domain) if domain else None,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        node = None
+        try:
+            node = rclpy.create_node(self.name, context=ctx)
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+            self._ref_pub = node.create_publisher(Float64, TOPIC_REFERENCE, qos)
+            self._Float64 = Float64
+            node.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_meas, qos)
+            node.create_subscription(JointState, TOPIC_TRUE_STATE, self._on_true, qos)
+            node.create_subscription(JointState, TOPIC_VOLTAGE, self._on_cmd, qos)
+            if self.lockstep:
+                node.create_subscription(Clock, "/clock", self._on_clock, qos)
+            executor = SingleThreadedExecutor(context=ctx)
+            executor.add_node(node)
+            self._ready.set()
+            while not self._stop.is_set():
+                executor.spin_once(timeout_sec=0.05)
+                self._maybe_publish()
+        finally:
+            if node is not None:
+                node.destroy_node()
+            ctx.try_shutdown()
+
+    # -- callbacks (executor thread) -----------------------------------------
+    @staticmethod
+    def _stamp(msg) -> float:
+        return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+    def _time(self, stamp: float) -> float:
+        if self.t0 is None:
+            self.t0 = stamp
+        t = stamp - self.t0
+        if t > self.last_t:
+            self.last_t = t
+        return t
+
+    def _on_meas(self, msg) -> None:
+        self.counts["joint_states"] += 1
+        t = self._time(self._stamp(msg))
+        if self.counts["true_state"] == 0 and len(msg.position) >= 2:
+            self.meas.t.append(t)
+            self.meas.a.append(msg.position[0])
+            self.meas.b.append(msg.position[1])
+
+    def _on_true(self, msg) -> None:
+        self.counts["true_state"] += 1
+        if len(msg.position) >= 2:
+            t = self._time(self._stamp(msg))
+            self.true.t.append(t)
+            self.true.a.append(msg.position[0])
+            self.true.b.append(msg.position[1])
+
+    def _on_cmd(self, msg) -> None:
+        now = time.time()
+        self.counts["voltage_cmd"] += 1
+        stamp = self._stamp(msg)
+        if msg.effort:
+            self.cmd.t.append(self._time(stamp))
+            self.cmd.a.append(msg.effort[0])
+            self.cmd.b.append(now - stamp)
+
+    def _on_clock(self, msg) -> None:
+        self.counts["clock"] += 1
+        t = msg.clock.sec + 1e-9 * msg.clock.nanosec
+        if self.clock_t0 is None:
+            self.clock_t0 = t
+        self.clock_t = t
+
+    def _maybe_publish(self) -> None:
+        while self.steps and self.t0 is not None and self.last_t >= self.steps[0].at:
+            if self._ref_pub.get_subscription_count() == 0:
+                return  # nobody listens yet: keep it until the controller is matched
+            step = self.steps.pop(0)
+            self._ref_pub.publish(self._Float64(data=float(step.value)))
+            self.reference = step.value
+            self.published.append((self.last_t, step.value))
+            self.log(f"t = {self.last_t:.3f} s: published reference {step.value:g} m on {TOPIC_REFERENCE}")
+
+    # -- results -------------------------------------------------------------
+    def sim_elapsed(self) -> float:
+        """Simulated seconds since the first sample (lockstep)."""
+        if self.clock_t is not None and self.clock_t0 is not None:
+            return self.clock_t - self.clock_t0
+        return self.last_t
+
+    def summary(self) -> dict:
+        """Final error, max |θ|, max |u|, loop latency median / p99 (ms)."""
+        import numpy as np
+
+        src = self.true if self.true.t else self.meas
+        out: dict = {"samples": dict(self.counts), "source": "true_state" if self.true.t else "joint_states"}
+        if src.t:
+            x = np.asarray(src.a)
+            th = np.asarray(src.b)
+            out["duration_s"] = float(src.t[-1])
+            out["final_x_m"] = float(x[-1])
+            out["reference_m"] = float(self.reference)
+            out["final_error_m"] = float(abs(x[-1] - self.reference))
+            out["max_abs_theta_rad"] = float(np.max(np.abs(th)))
+        if self.cmd.t:
+            out["max_abs_u_v"] = float(np.max(np.abs(self.cmd.a)))
+            lat = np.asarray(self.cmd.b) * 1e3
+            if not self.lockstep and lat.size:
+                out["latency_ms"] = {
+                    "median": float(np.median(lat)),
+                    "p99": float(np.percentile(lat, 99)),
+                    "max": float(np.max(lat)),
+                    "n": int(lat.size),
+                }
+        out["reference_published"] = [{"t_s": round(t, 4), "value_m": v} for t, v in self.published]
+        return out
+
+
+def format_summary(s: Mapping) -> str:
+    """The demo's few lines."""
+    lines = []
+    if "final_error_m" in s:
+        lines.append(f"final x {s['final_x_m']:.4f} m, reference {s['reference_m']:g} m, "
+                     f"final error {1e3 * s['final_error_m']:.1f} mm")
+        lines.append(f"max |theta| {s['max_abs_theta_rad']:.4f} rad ({math.degrees(s['max_abs_theta_rad']):.2f} deg)")
+    if "max_abs_u_v" in s:
+        lines.append(f"max |u| {s['max_abs_u_v']:.2f} V")
+    if "latency_ms" in s:
+        lat = s["latency_ms"]
+        lines.append(f"loop latency (sample stamp -> command received) median {lat['median']:.3f} ms, "
+                     f"p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms over {lat['n']} commands")
+    lines.append("messages seen: " + ", ".join(f"{k} {v}" for k, v in s.get("samples", {}).items() if v))
+    return "\n".join(lines)
+
+
+__all__ = [
+    "NODES",
+    "Launcher",
+    "launch",
+    "GraphClient",
+    "ExtraProcess",
+    "ReferenceStep",
+    "parse_reference_step",
+    "parse_nodes",
+    "parse_cpu_affinity",
+    "check_params_file",
+    "format_summary",
+]
