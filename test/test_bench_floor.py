@@ -53,6 +53,7 @@ def test_parse_cpu_list():
         parse_cpu_list("1-0")
 
 
+@pytest.mark.slow
 def test_floor_ring_measures_and_cleans_up():
     seen: dict = {}
     res = run_floor(200, 3, domain_id=DOMAIN_ID, on_started=seen.update)
@@ -69,17 +70,34 @@ def test_floor_ring_measures_and_cleans_up():
         assert _gone(pid), f"{role} (pid {pid}) still running"
 
 
+def _allowed_cpus(pid: int) -> set[str]:
+    """Cpus_allowed_list of every thread of pid (DDS threads included)."""
+    lists = set()
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{tid}/status") as fh:
+            for line in fh:
+                if line.startswith("Cpus_allowed_list:"):
+                    lists.add(line.split(":", 1)[1].strip())
+    return lists
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("victim", ["observer", "plant"])
 def test_floor_cleans_up_when_a_child_dies(victim):
     seen: dict = {}
+    affinity: dict = {}
 
     def kill_victim(pids):
         seen.update(pids)
+        for role, pid in pids.items():
+            affinity[role] = _allowed_cpus(pid)
         os.kill(pids[victim], signal.SIGKILL)
 
     with pytest.raises(FloorError, match=victim):
         run_floor(200, 3, domain_id=DOMAIN_ID, warmup_s=0.2, grace_s=2.0,
-                  on_window_start=kill_victim)
+                  cpu_affinity="0", on_window_start=kill_victim)
     assert set(seen) == {"plant", "observer", "controller"}
+    # --cpu-affinity pins every thread of every child, DDS threads included.
+    assert affinity == {role: {"0"} for role in seen}
     for role, pid in seen.items():
         assert _gone(pid), f"{role} (pid {pid}) still running"

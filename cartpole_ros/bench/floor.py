@@ -13,6 +13,13 @@ real graph's ring, with the same executor and QoS and nothing else in them:
 
 Whatever the real graph costs above these numbers is the graph's own doing.
 
+Measured over a window that starts ``warmup_s`` after the first command came
+back (discovery is waited for by matched counts, never a fixed sleep):
+latency p50/p99/max, and missed periods = samples whose command arrived after
+the next sample was taken (overrun) or never (lost), plus periods the timer
+skipped altogether; the timer's own period jitter |dt - period|; each child's
+CPU time over the window from /proc/<pid>/stat (100 % = one core).
+
 Usage
     python -m cartpole_ros.bench.floor --rate 500 --seconds 10 [--executor events|single]
                                        [--cpu-affinity 0] [--domain-id 60]
@@ -99,10 +106,17 @@ def format_cpu_list(cpus: set[int] | None) -> str:
 
 
 def _qos():
+    """The /cartpole contract QoS: reliable, volatile, keep-last 10.
+
+    Experiment-only knob: CARTPOLE_BENCH_RELIABILITY=best_effort (inherited by
+    the children) measures what reliability costs; never use it for the floor.
+    """
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+    rel = os.environ.get("CARTPOLE_BENCH_RELIABILITY", "reliable")
     return QoSProfile(
-        reliability=ReliabilityPolicy.RELIABLE,
+        reliability=(ReliabilityPolicy.BEST_EFFORT if rel == "best_effort"
+                     else ReliabilityPolicy.RELIABLE),
         durability=DurabilityPolicy.VOLATILE,
         history=HistoryPolicy.KEEP_LAST,
         depth=QOS_DEPTH,
@@ -165,6 +179,7 @@ class _Plant:
         self.window_t0: int | None = None
         self.unknown_cmds = 0
         self.finished = False
+        self.emit = _emit  # window markers; the composed experiment silences them
 
     # -- discovery (matched counts, no fixed sleeps)
     def matched(self) -> bool:
@@ -212,11 +227,11 @@ class _Plant:
             if self.first_cmd_ns is not None and now - self.first_cmd_ns >= self.warmup_ns:
                 self.window_k0 = k
                 self.window_t0 = now
-                _emit({"event": "window_start", "k": k})
+                self.emit({"event": "window_start", "k": k})
         elif self.window_k1 is None:
             if now - self.window_t0 >= self.window_ns:
                 self.window_k1 = k
-                _emit({"event": "window_end", "k": k})
+                self.emit({"event": "window_end", "k": k})
         elif now - self.stamp_ns[self.window_k1] >= self.drain_ns:
             self.timer.cancel()
             self.finished = True
