@@ -343,7 +343,7 @@ class _Controller:
 def run_role(role: str, rate_hz: float = 500.0, seconds: float = 10.0,
              executor: str = "events", cpu_affinity: str | None = None,
              warmup_s: float = 1.0, discovery_timeout_s: float = 20.0,
-             reuse_msg: bool = False) -> int:
+             reuse_msg: bool = False, spin: str = "once") -> int:
     """Body of one child process.  Returns the process exit code.
 
     Pinning happens before rclpy is imported so every DDS thread inherits it.
@@ -369,6 +369,20 @@ def run_role(role: str, rate_hz: float = 500.0, seconds: float = 10.0,
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(f"bench_floor_{role}")
     ex = _make_executor(executor)
+    if spin == "until":
+        # Stay inside the executor's C++ loop for SPIN_TIMEOUT_S at a time
+        # (a future that never completes; the timeout is mandatory, see docs).
+        from rclpy.task import Future
+
+        never = Future()
+
+        def spin_step():
+            ex.spin_until_future_complete(never, timeout_sec=SPIN_TIMEOUT_S)
+    elif spin == "once":
+        def spin_step():
+            ex.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+    else:
+        raise ValueError(f"unknown spin mode {spin!r} (once|until)")
     code = 0
     try:
         if role == "plant":
@@ -395,7 +409,7 @@ def run_role(role: str, rate_hz: float = 500.0, seconds: float = 10.0,
                 obj.start_timer()
             reported = False
             while not stop["flag"]:
-                ex.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+                spin_step()
                 if not reported:
                     if obj.finished:
                         _emit(obj.result())
@@ -409,7 +423,7 @@ def run_role(role: str, rate_hz: float = 500.0, seconds: float = 10.0,
                             reported = True
         else:
             while not stop["flag"]:
-                ex.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+                spin_step()
     finally:
         t = os.times()
         _emit({"event": "exit", "role": role, "pid": os.getpid(),
@@ -500,7 +514,7 @@ def _parse_lines(text: str) -> list[dict]:
 def run_floor(rate_hz: float, seconds: float, executor: str = "events",
               cpu_affinity=None, domain_id: int | None = None, warmup_s: float = 1.0,
               *, discovery_timeout_s: float = 20.0, grace_s: float = 3.0,
-              reuse_msg: bool = False,
+              reuse_msg: bool = False, spin: str = "once",
               on_started: Callable[[dict], None] | None = None,
               on_window_start: Callable[[dict], None] | None = None) -> dict:
     """Run the three-process floor ring and return its timing.
@@ -514,6 +528,8 @@ def run_floor(rate_hz: float, seconds: float, executor: str = "events",
     warmup_s            time after the first command comes back before the window.
     reuse_msg           children reuse one message object instead of building one
                         per publish (default: build one, like an ordinary node).
+    spin                'once': children loop on spin_once(timeout_sec=0.05);
+                        'until': spin_until_future_complete(never, timeout_sec=0.05).
     on_started(pids), on_window_start(pids)   hooks (role -> pid), for tests.
 
     Returns a dict with floor_p50_ms, floor_p99_ms, floor_max_ms,
@@ -552,6 +568,9 @@ def run_floor(rate_hz: float, seconds: float, executor: str = "events",
         base += ["--cpu-affinity", format_cpu_list(cpus)]
     if reuse_msg:
         base += ["--reuse-msg"]
+    if spin not in ("once", "until"):
+        raise ValueError(f"unknown spin mode {spin!r} (once|until)")
+    base += ["--spin", spin]
 
     procs: dict[str, subprocess.Popen] = {}
     errs: dict[str, object] = {}
@@ -649,6 +668,7 @@ def run_floor(rate_hz: float, seconds: float, executor: str = "events",
         "executor": executor,
         "cpu_affinity": format_cpu_list(cpus) or None,
         "reuse_msg": bool(reuse_msg),
+        "spin": spin,
         "domain_id": int(domain_id),
         "pids": pids,
     }
@@ -672,6 +692,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warmup", type=float, default=1.0,
                    help="seconds after the ring closes before the window starts")
     p.add_argument("--discovery-timeout", type=float, default=20.0)
+    p.add_argument("--spin", choices=("once", "until"), default="once",
+                   help="children spin with spin_once(timeout) in a Python loop (default) "
+                        "or spin_until_future_complete(never, timeout)")
     p.add_argument("--reuse-msg", action="store_true",
                    help="reuse one message object per publisher instead of building one")
     return p
@@ -683,12 +706,12 @@ def main(argv: list[str] | None = None) -> int:
         return run_role(args.role, rate_hz=args.rate, seconds=args.seconds,
                         executor=args.executor, cpu_affinity=args.cpu_affinity,
                         warmup_s=args.warmup, discovery_timeout_s=args.discovery_timeout,
-                        reuse_msg=args.reuse_msg)
+                        reuse_msg=args.reuse_msg, spin=args.spin)
     try:
         res = run_floor(args.rate, args.seconds, executor=args.executor,
                         cpu_affinity=args.cpu_affinity, domain_id=args.domain_id,
                         warmup_s=args.warmup, discovery_timeout_s=args.discovery_timeout,
-                        reuse_msg=args.reuse_msg)
+                        reuse_msg=args.reuse_msg, spin=args.spin)
     except (FloorError, ValueError) as exc:
         print(f"bench floor: error: {exc}", file=sys.stderr)
         return 2
