@@ -1,0 +1,59 @@
+"""Small helpers shared by the recorder and the player (no rclpy at import)."""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import threading
+from types import FrameType
+from typing import Any
+
+from cartpole_ros.errors import CartpoleError
+
+
+def normalize_topic(name: str, what: str = "topic") -> str:
+    """'/a/b' from 'a/b'; reject what cannot be a ROS topic name."""
+    name = name.strip()
+    if not name:
+        raise CartpoleError(f"empty {what} name")
+    if not name.startswith("/"):
+        name = "/" + name
+    ok = all(c.isalnum() or c in "/_~{}" for c in name)
+    if not ok or "//" in name or (len(name) > 1 and name.endswith("/")):
+        raise CartpoleError(f"{what} name {name!r} is not a valid ROS topic name")
+    return name
+
+
+def message_class(msgtype: str) -> type | None:
+    """The rclpy message class of 'pkg/msg/Name', or None if not installed."""
+    parts = msgtype.split("/")
+    if len(parts) != 3:
+        return None
+    try:
+        module = importlib.import_module(f"{parts[0]}.{parts[1]}")
+    except ImportError:
+        return None
+    cls = getattr(module, parts[2], None)
+    return cls if isinstance(cls, type) else None
+
+
+class StopFlag:
+    """SIGINT/SIGTERM set a flag; previous handlers are restored on exit."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signal = 0
+        self._old: dict[int, Any] = {}
+
+    def _handler(self, signum: int, frame: FrameType | None) -> None:
+        self.signal = signum
+        self.event.set()
+
+    def __enter__(self) -> StopFlag:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)

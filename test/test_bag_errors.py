@@ -1,0 +1,238 @@
+"""Bad bags and bad arguments: one clear line, exit 2, no traceback (no ROS graph here)."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from test_bag_support import cli, write_synthetic_bag  # noqa: E402
+
+from cartpole_ros.bag.reader import load_series, open_bag  # noqa: E402
+from cartpole_ros.cli import main  # noqa: E402
+from cartpole_ros.bag.recover import recover  # noqa: E402
+from cartpole_ros.errors import CartpoleError  # noqa: E402
+
+
+def _check(returncode: int, stderr: str, expect: str) -> str:
+    assert returncode == 2, (returncode, stderr)
+    assert "Traceback" not in stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    assert expect in lines[0], lines[0]
+    return lines[0]
+
+
+def _fails(*args: str, expect: str, subprocess: bool = False) -> str:
+    """``cartpole ARGS`` fails with one line containing ``expect``.
+
+    In-process by default (the CLI's own main(), fast); ``subprocess=True`` runs
+    the real command line to see the exit status and stderr of a process.
+    """
+    if subprocess:
+        res = cli(*args)
+        return _check(res.returncode, res.stderr, expect)
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        code = main(list(args))
+    return _check(code, err.getvalue(), expect)
+
+
+@pytest.fixture(params=["mcap", "sqlite3"])
+def good_bag(request: pytest.FixtureRequest, tmp_path: Path) -> Path:
+    bag = tmp_path / "bag"
+    write_synthetic_bag(bag, request.param, seconds=1.0, hz=100.0)
+    return bag
+
+
+def _storage(bag: Path) -> Path:
+    (f,) = [p for p in bag.iterdir() if p.suffix in (".mcap", ".db3")]
+    return f
+
+
+def test_good_bag_reads(good_bag: Path) -> None:
+    with open_bag(good_bag) as bag:
+        assert bag.verify() == {"/cartpole/joint_states": 100, "/cartpole/reference": 10}
+        first = next(bag.messages(["/cartpole/joint_states"]))
+    topic, msgtype, t, msg = first
+    assert (topic, msgtype, t) == ("/cartpole/joint_states", "sensor_msgs/msg/JointState", 1_700_000_000 * 10**9)
+    series = load_series(good_bag)
+    assert series.joint_states.x.shape == (100,)
+    assert np.allclose(series.joint_states.x, 0.01 * np.arange(100))
+    assert np.allclose(series.joint_states.theta, 0.001 * np.arange(100))
+    assert np.array_equal(series.joint_states.t_stamp, series.joint_states.t_log)
+    assert series.reference.value.tolist() == [float(i) for i in range(0, 100, 10)]
+    assert series.voltage_cmd.v.shape == (0,) and series.state_estimate.states.shape == (0, 4)
+
+
+def test_missing_dir(tmp_path: Path) -> None:
+    _fails("play", str(tmp_path / "nope"), expect="no such bag directory")
+
+
+def test_not_a_dir(tmp_path: Path) -> None:
+    f = tmp_path / "file.mcap"
+    f.write_bytes(b"x")
+    _fails("play", str(f), expect="not a directory")
+
+
+def test_missing_metadata(good_bag: Path) -> None:
+    (good_bag / "metadata.yaml").unlink()
+    line = _fails("play", str(good_bag), expect="metadata.yaml: missing", subprocess=True)
+    assert "cartpole record --recover" in line
+    # and the recovery path rebuilds it from the (complete) storage file
+    result = recover(good_bag)
+    assert not result.intact and result.counts == {"/cartpole/joint_states": 100, "/cartpole/reference": 10}
+    with open_bag(good_bag) as bag:
+        assert bag.verify()["/cartpole/joint_states"] == 100
+
+
+def test_empty_dir(tmp_path: Path) -> None:
+    _fails("play", str(tmp_path), expect="not a rosbag2 bag directory")
+
+
+@pytest.mark.parametrize(
+    ("text", "expect"),
+    [
+        ("rosbag2_bagfile_information: [unclosed\n  : x", "not valid YAML"),
+        ("just a string\n", "no 'rosbag2_bagfile_information'"),
+        ("rosbag2_bagfile_information:\n  version: 9\n", "has no 'storage_identifier'"),
+    ],
+)
+def test_garbled_metadata(good_bag: Path, text: str, expect: str) -> None:
+    (good_bag / "metadata.yaml").write_text(text)
+    _fails("play", str(good_bag), expect=expect)
+
+
+def test_metadata_bad_version(good_bag: Path) -> None:
+    meta = good_bag / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("version: 9", "version: 42"))
+    _fails("play", str(good_bag), expect="version 42 is not supported")
+
+
+def test_metadata_missing_storage_file(good_bag: Path) -> None:
+    _storage(good_bag).unlink()
+    _fails("play", str(good_bag), expect="which does not exist")
+
+
+def test_truncated_storage(good_bag: Path) -> None:
+    f = _storage(good_bag)
+    data = f.read_bytes()
+    f.write_bytes(data[: len(data) * 6 // 10])
+    line = _fails("play", str(good_bag), expect=str(f), subprocess=True)
+    assert "truncated" in line
+    with pytest.raises(CartpoleError, match="truncated"):
+        with open_bag(good_bag) as bag:
+            bag.verify()
+
+
+def test_corrupted_bytes(good_bag: Path) -> None:
+    f = _storage(good_bag)
+    data = bytearray(f.read_bytes())
+    mid = len(data) // 2
+    data[mid : mid + 256] = b"\xff" * 256
+    f.write_bytes(bytes(data))
+    line = _fails("play", str(good_bag), expect=str(f))
+    assert "corrupted" in line
+
+
+def test_corrupted_header(good_bag: Path) -> None:
+    f = _storage(good_bag)
+    data = bytearray(f.read_bytes())
+    data[0:16] = b"\x00" * 16
+    f.write_bytes(bytes(data))
+    _fails("play", str(good_bag), expect=str(f))
+
+
+def test_undeserialisable_message(tmp_path: Path) -> None:
+    """Valid storage, but a payload that is not the recorded type: named message, clear error."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    bag = tmp_path / "bag"
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c = w.add_connection("/cartpole/joint_states", "sensor_msgs/msg/JointState", typestore=store)
+        w.write(c, 5, b"\x00\x01\x00\x00\xff\xff\xff\x7f")
+    with pytest.raises(CartpoleError, match=r"message 0 .* is not a valid sensor_msgs/msg/JointState"):
+        load_series(bag)
+
+
+def test_unknown_type(tmp_path: Path) -> None:
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg("float64 value\n", "my_pkg/msg/Foo"))
+    Foo = store.types["my_pkg/msg/Foo"]
+    bag = tmp_path / "bag"
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c = w.add_connection("/foo", "my_pkg/msg/Foo", typestore=store)
+        w.write(c, 1, store.serialize_cdr(Foo(value=1.0), "my_pkg/msg/Foo"))
+    line = _fails("play", str(bag), expect="/foo")
+    assert "my_pkg/msg/Foo" in line and "unknown type" in line
+    with pytest.raises(CartpoleError, match="unknown type"):
+        open_bag(bag)
+
+
+def test_recorder_refuses_existing_output(tmp_path: Path) -> None:
+    out = tmp_path / "exists"
+    out.mkdir()
+    _fails("record", "-o", str(out), expect="already exists", subprocess=True)
+    assert list(out.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("args", "expect"),
+    [
+        (["record"], "-o/--output"),
+        (["record", "--recover", "/nonexistent/bag"], "no such bag directory"),
+        (["record", "-o", "/nonexistent/dir/bag"], "parent directory"),
+        (["record", "-o", "x", "--ready-file", "r"], "--ready-file needs --wait-for"),
+        (["record", "-o", "x", "--wait-for", "/a:notatype"], "pkg/msg/Name"),
+        (["record", "-o", "x", "bad topic!"], "not a valid ROS topic name"),
+    ],
+)
+def test_record_bad_arguments(tmp_path: Path, args: list[str], expect: str) -> None:
+    args = [str(tmp_path / a) if a in ("x", "r") else a for a in args]
+    _fails(*args, expect=expect)
+
+
+@pytest.mark.parametrize(
+    ("extra", "expect"),
+    [
+        (["--rate", "0"], "--rate must be positive"),
+        (["--start", "5"], "past the end"),
+        (["--remap", "nonsense"], "expected FROM:=TO"),
+        (["--remap", "/other:=/x"], "not a topic being played"),
+        (["--topics", "/nope"], "no topic /nope"),
+    ],
+)
+def test_play_bad_arguments(good_bag: Path, extra: list[str], expect: str) -> None:
+    _fails("play", str(good_bag), *extra, expect=expect)
+
+
+def test_recover_no_storage(tmp_path: Path) -> None:
+    _fails("record", "--recover", str(tmp_path), expect="no storage file")
+
+
+def test_recover_truncated_mcap(tmp_path: Path) -> None:
+    """A truncated MCAP (without index) keeps every whole chunk; the rest is reported."""
+    bag = tmp_path / "bag"
+    write_synthetic_bag(bag, "mcap", seconds=1.0)
+    (bag / "metadata.yaml").unlink()
+    f = _storage(bag)
+    data = f.read_bytes()
+    f.write_bytes(data[: len(data) - 500])  # cut into the summary: the data chunk is whole
+    res = cli("record", "--recover", str(bag))
+    assert res.returncode == 0, res.stderr
+    assert "recovered 110 messages" in res.stdout
+    shutil.rmtree(bag / ".recovering", ignore_errors=True)
+    with open_bag(bag) as b:
+        assert b.verify() == {"/cartpole/joint_states": 100, "/cartpole/reference": 10}
