@@ -236,3 +236,61 @@ def test_recover_truncated_mcap(tmp_path: Path) -> None:
     shutil.rmtree(bag / ".recovering", ignore_errors=True)
     with open_bag(bag) as b:
         assert b.verify() == {"/cartpole/joint_states": 100, "/cartpole/reference": 10}
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_checkpoint_bounds_what_a_kill_loses(tmp_path: Path, storage: str) -> None:
+    """In-process kill: write, checkpoint, write more, copy the files as they are on disk."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from cartpole_ros.bag.writer import checkpoint, open_writer
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    Float64 = store.types["std_msgs/msg/Float64"]
+    live = tmp_path / "live"
+    writer = open_writer(live, storage, "test")
+    conn = writer.add_connection("/cartpole/reference", "std_msgs/msg/Float64", typestore=store)
+    for i in range(150):
+        writer.write(conn, 1000 + i, store.serialize_cdr(Float64(data=float(i)), "std_msgs/msg/Float64"))
+        if i in (49, 99):
+            checkpoint(writer)
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    for f in live.iterdir():  # what a SIGKILL right now would leave
+        shutil.copyfile(f, killed / f.name)
+    writer.close()
+    assert not (killed / "metadata.yaml").exists()
+    _fails("play", str(killed), expect="--recover")
+
+    result = recover(killed)
+    assert result.counts == {"/cartpole/reference": 100}, result.note
+    with open_bag(killed) as bag:
+        values = [m.msg.data for m in bag.messages()]
+    assert values == [float(i) for i in range(100)]
+    assert (killed / f"live{'.mcap' if storage == 'mcap' else '.db3'}{'.damaged'}").exists()
+
+
+def test_recover_mcap_cut_inside_a_chunk(tmp_path: Path) -> None:
+    """A cut through the last chunk drops that chunk whole, keeps the earlier ones."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from cartpole_ros.bag.writer import checkpoint, open_writer
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    Float64 = store.types["std_msgs/msg/Float64"]
+    live = tmp_path / "live"
+    writer = open_writer(live, "mcap", "test")
+    conn = writer.add_connection("/cartpole/reference", "std_msgs/msg/Float64", typestore=store)
+    for i in range(100):
+        writer.write(conn, 1000 + i, store.serialize_cdr(Float64(data=float(i)), "std_msgs/msg/Float64"))
+        if i in (39, 99):
+            checkpoint(writer)
+    data = (live / "live.mcap").read_bytes()
+    writer.close()
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    # the second chunk (60 messages) is followed by its 975-byte message index: cut into the chunk
+    (cut / "cut.mcap").write_bytes(data[:-1100])
+    result = recover(cut)
+    assert result.counts == {"/cartpole/reference": 40}
+    assert "incomplete" in result.note or "damaged" in result.note

@@ -119,7 +119,15 @@ def _load_metadata(bagdir: Path) -> dict[str, Any]:
     if not isinstance(doc, dict) or not isinstance(doc.get("rosbag2_bagfile_information"), dict):
         raise _metadata_problem(meta, "has no 'rosbag2_bagfile_information' mapping")
     info: dict[str, Any] = doc["rosbag2_bagfile_information"]
-    for key in ("version", "storage_identifier", "relative_file_paths", "topics_with_message_count"):
+    for key in (
+        "version",
+        "storage_identifier",
+        "relative_file_paths",
+        "topics_with_message_count",
+        "message_count",
+        "starting_time",
+        "duration",
+    ):
         if key not in info:
             raise _metadata_problem(meta, f"rosbag2_bagfile_information has no '{key}'")
     version = info["version"]

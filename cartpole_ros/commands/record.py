@@ -96,8 +96,9 @@ def _recover(bagdir: Path) -> int:
         return 0
     total = sum(result.counts.values())
     print(f"{bagdir}: recovered {total} messages ({result.storage}); {result.note}")
+    width = max((len(t) for t in result.counts), default=0)
     for topic, n in sorted(result.counts.items()):
-        print(f"  {topic}  {n}")
+        print(f"  {topic:<{width}}  {n}")
     for topic, why in sorted(result.skipped.items()):
         print(f"  {topic}  skipped: {why}", file=sys.stderr)
     print(f"  damaged original kept as {result.damaged_file}")
