@@ -163,7 +163,9 @@ def run_player(options: PlayOptions, out: TextIO = sys.stdout, err: TextIO = sys
         context = Context()
         rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
         try:
-            node = rclpy.create_node(f"cartpole_player_{os.getpid()}", context=context)
+            node = rclpy.create_node(
+                f"cartpole_player_{os.getpid()}", context=context, start_parameter_services=False
+            )
             outs: dict[str, _Out] = {}
             for topic in bag.topics:
                 info = bag.info.topics[topic]

@@ -21,7 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         ),
     )
     parser.add_argument("topics", nargs="*", metavar="TOPIC", help="topics to record (default: see above)")
-    parser.add_argument("-o", "--output", type=Path, help="bag directory to create (must not exist)")
+    parser.add_argument("-o", "--output", type=Path, metavar="DIR", help="bag directory to create (must not exist)")
     parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="storage plugin (default mcap)")
     parser.add_argument(
         "--wait-for",
@@ -33,7 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "subscription is made before any publisher exists",
     )
     parser.add_argument(
-        "--ready-file", type=Path, help="file written (JSON) once the --wait-for topics are subscribed"
+        "--ready-file", type=Path, metavar="PATH", help="file written (JSON) once the --wait-for topics are subscribed"
     )
     parser.add_argument(
         "--ready-when",
@@ -42,12 +42,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         help="subscribed (default): ready before the publishers exist; matched: each --wait-for "
         "topic also has a matched publisher (no first-message loss; see docs/bags.md)",
     )
-    parser.add_argument("--duration", type=float, help="stop after this many seconds")
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument(
         "--flush-period", type=float, default=1.0, metavar="S",
         help="push data to the file every S seconds: a SIGKILL loses at most this much (default 1)",
     )
-    parser.add_argument("--depth", type=int, default=1000, help="subscription queue depth (default 1000)")
+    parser.add_argument("--depth", type=int, default=1000, metavar="N", help="subscription queue depth (default 1000)")
     parser.add_argument(
         "--recover",
         type=Path,
