@@ -103,3 +103,11 @@ def test_every_subcommand_has_help():
     for name in sub.choices:
         proc = cartpole(name, "--help")
         assert proc.returncode == 0 and "usage: cartpole " + name in proc.stdout, name
+
+
+def test_cli_defaults_match_the_design_module():
+    from cartpole_ros import design as core
+    from cartpole_ros.commands import design as cmd
+
+    assert (cmd.DEFAULT_Q, cmd.DEFAULT_R, cmd.DEFAULT_OBSERVER_POLES, cmd.DEFAULT_RATE_HZ) == (
+        core.DEFAULT_Q, core.DEFAULT_R, core.DEFAULT_OBSERVER_POLES, core.DEFAULT_RATE_HZ)

@@ -6,11 +6,15 @@ import argparse
 import json
 import sys
 
-from cartpole_ros.design import DEFAULT_OBSERVER_POLES, DEFAULT_Q, DEFAULT_R, DEFAULT_RATE_HZ, design, parse_floats
 from cartpole_ros.errors import CartpoleError
-from cartpole_ros.gains import write_gains
-from cartpole_ros.report import design_json, render_report
 from cartpole_ros.rig import default_rig_path, load_rig, rig_file_hash
+
+# Defaults repeated here so that building the CLI parser does not import
+# python-control (~1 s): design.py is imported only when `design` runs.
+DEFAULT_Q = (15.0, 1.0, 0.0, 0.0)
+DEFAULT_R = 1.0
+DEFAULT_OBSERVER_POLES = (-40.0, -41.0, -42.0, -43.0)
+DEFAULT_RATE_HZ = 500.0
 
 
 def register(sub) -> None:
@@ -38,6 +42,10 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from cartpole_ros.design import design, parse_floats
+    from cartpole_ros.gains import write_gains
+    from cartpole_ros.report import design_json, render_report
+
     rig_path = args.rig or str(default_rig_path())
     rig = load_rig(rig_path)
     q = parse_floats(args.q, 4, "--q")
