@@ -9,9 +9,14 @@ ROS parameters are flat arrays)::
         rig:    {...every key of config/rig.yaml...}
         Ad: [16], Bd: [4], C: [8]     discrete model at rate_hz (ZOH)
         rate_hz: loop rate
-    plant_node:      {sensor_rate_hz, physics_rate_hz, initial_state, command_timeout_s, noise_seed}
-    observer_node:   {L: [8] discrete predictor gain (eig(Ad - L C) = exp(p Ts)), initial_estimate}
-    controller_node: {K: [4] discrete LQR gain, Nbar, reference, theta_trip_rad, estimate_timeout_s}
+    plant_node:      {sensor_rate_hz, physics_rate_hz, initial_state, command_timeout_s, noise_seed,
+                      hold_until_first_command, push_cart_impulse_ns, kick_pendulum_rad_s,
+                      lockstep, lockstep_timeout_s}
+    observer_node:   {L: [8] discrete predictor gain (eig(Ad - L C) = exp(p Ts)), initial_estimate,
+                      command_timeout_s, lockstep}
+    controller_node: {K: [4] discrete LQR gain, Nbar, reference, theta_trip_rad, estimate_timeout_s, lockstep}
+
+(docs/interfaces.md describes every node parameter, with units.)
 """
 
 from __future__ import annotations
@@ -19,13 +24,16 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import yaml
 
-from cartpole_ros.design import Design
 from cartpole_ros.errors import CartpoleError
 from cartpole_ros.rig import FIELDS as RIG_FIELDS
+
+if TYPE_CHECKING:  # the nodes import this module: keep python-control/scipy out of their start-up
+    from cartpole_ros.design import Design
 
 GLOBAL = "/**"
 NODES = ("plant_node", "observer_node", "controller_node")
@@ -35,9 +43,14 @@ PLANT_DEFAULTS = {
     "initial_state": [0.0, 0.02, 0.0, 0.0],
     "command_timeout_s": 0.05,
     "noise_seed": 0,
+    "hold_until_first_command": True,
+    "push_cart_impulse_ns": 0.1,
+    "kick_pendulum_rad_s": 0.2,
+    "lockstep": False,
+    "lockstep_timeout_s": 1.0,
 }
-OBSERVER_DEFAULTS = {"initial_estimate": [0.0, 0.0, 0.0, 0.0]}
-CONTROLLER_DEFAULTS = {"reference": 0.0, "theta_trip_rad": 0.35, "estimate_timeout_s": 0.05}
+OBSERVER_DEFAULTS = {"initial_estimate": [0.0, 0.0, 0.0, 0.0], "command_timeout_s": 0.05, "lockstep": False}
+CONTROLLER_DEFAULTS = {"reference": 0.0, "theta_trip_rad": 0.35, "estimate_timeout_s": 0.05, "lockstep": False}
 
 
 def _flat(matrix) -> list[float]:
@@ -47,7 +60,13 @@ def _flat(matrix) -> list[float]:
 def gains_document(design: Design, rig_file: str, rig_sha256: str) -> dict:
     """The parameter-file mapping for ``design`` (see module docstring)."""
     d = design
+    # Node sections first, /** last: rcl files command-line `-p name:=value` overrides under
+    # /**, and rclpy applies the sections in the order they first appear, so with /** last a
+    # `-p lockstep:=true` wins over `plant_node: lockstep: false` (with /** first it would not).
     return {
+        "plant_node": {"ros__parameters": {"sensor_rate_hz": d.rate_hz, **PLANT_DEFAULTS}},
+        "observer_node": {"ros__parameters": {"L": _flat(d.Lp), **OBSERVER_DEFAULTS}},
+        "controller_node": {"ros__parameters": {"K": _flat(d.Kd), "Nbar": float(d.Nbar_d), **CONTROLLER_DEFAULTS}},
         GLOBAL: {
             "ros__parameters": {
                 "rate_hz": d.rate_hz,
@@ -69,9 +88,6 @@ def gains_document(design: Design, rig_file: str, rig_sha256: str) -> dict:
                 },
             }
         },
-        "plant_node": {"ros__parameters": {"sensor_rate_hz": d.rate_hz, **PLANT_DEFAULTS}},
-        "observer_node": {"ros__parameters": {"L": _flat(d.Lp), **OBSERVER_DEFAULTS}},
-        "controller_node": {"ros__parameters": {"K": _flat(d.Kd), "Nbar": float(d.Nbar_d), **CONTROLLER_DEFAULTS}},
     }
 
 
@@ -80,6 +96,8 @@ HEADER = """\
 # Do not edit the gains by hand: re-run the design (the record under /** says how
 # this file was made). K and L here are the DISCRETE gains for rate_hz; the
 # continuous design is recorded under design.*. Matrices are row-major.
+# The /** section comes last on purpose: it lets `--ros-args -p name:=value`
+# override the node sections (rcl files -p values under /**).
 """
 
 

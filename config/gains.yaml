@@ -2,6 +2,35 @@
 # Do not edit the gains by hand: re-run the design (the record under /** says how
 # this file was made). K and L here are the DISCRETE gains for rate_hz; the
 # continuous design is recorded under design.*. Matrices are row-major.
+# The /** section comes last on purpose: it lets `--ros-args -p name:=value`
+# override the node sections (rcl files -p values under /**).
+plant_node:
+  ros__parameters:
+    sensor_rate_hz: 500.0
+    physics_rate_hz: 5000.0
+    initial_state: [0.0, 0.02, 0.0, 0.0]
+    command_timeout_s: 0.05
+    noise_seed: 0
+    hold_until_first_command: true
+    push_cart_impulse_ns: 0.1
+    kick_pendulum_rad_s: 0.2
+    lockstep: false
+    lockstep_timeout_s: 1.0
+observer_node:
+  ros__parameters:
+    L: [0.15854528526219647, 0.0018119734346423728, 0.0038178576030763736, 0.1593745545241544, 3.111081188159407, 0.06790011968581443,
+      0.22626908379913493, 3.233413472841911]
+    initial_estimate: [0.0, 0.0, 0.0, 0.0]
+    command_timeout_s: 0.05
+    lockstep: false
+controller_node:
+  ros__parameters:
+    K: [-3.829679199635168, -281.17035351467433, -15.964742105083698, -52.89966814224632]
+    Nbar: -3.8296791996350232
+    reference: 0.0
+    theta_trip_rad: 0.35
+    estimate_timeout_s: 0.05
+    lockstep: false
 /**:
   ros__parameters:
     rate_hz: 500.0
@@ -25,22 +54,3 @@
       L_continuous: [82.6269428308295, 0.9894723463999354, 1.9886668959784497, 82.98171088820365, 1689.9231034327013, 38.88346685207063,
         122.76706092437922, 1750.714749263424]
       discretisation: ZOH; K by dlqr(Ad, Bd, Q*Ts, R*Ts); L places eig(Ad - L C) at exp(p*Ts)
-plant_node:
-  ros__parameters:
-    sensor_rate_hz: 500.0
-    physics_rate_hz: 5000.0
-    initial_state: [0.0, 0.02, 0.0, 0.0]
-    command_timeout_s: 0.05
-    noise_seed: 0
-observer_node:
-  ros__parameters:
-    L: [0.15854528526219647, 0.0018119734346423728, 0.0038178576030763736, 0.1593745545241544, 3.111081188159407, 0.06790011968581443,
-      0.22626908379913493, 3.233413472841911]
-    initial_estimate: [0.0, 0.0, 0.0, 0.0]
-controller_node:
-  ros__parameters:
-    K: [-3.829679199635168, -281.17035351467433, -15.964742105083698, -52.89966814224632]
-    Nbar: -3.8296791996350232
-    reference: 0.0
-    theta_trip_rad: 0.35
-    estimate_timeout_s: 0.05

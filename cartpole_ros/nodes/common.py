@@ -1,0 +1,664 @@
+"""What the three nodes share: parameters, instrumentation, diagnostics, executor, main().
+
+Parameters
+    Every parameter is declared with a ParameterDescriptor (description with the
+    unit, a range where one makes sense, read_only where a run-time change makes
+    no sense).  The declared default is the value of the shipped
+    ``config/gains.yaml`` (its ``/**`` section merged with the node's own
+    section), so a node started without ``--params-file`` runs the shipped
+    design, never zero gains.  A few operational parameters that are not in the
+    file have code defaults (:class:`Param.default`).  The values are checked at
+    start (a failure is one line naming the parameter, exit status 2) and on every
+    set (refused with the reason, ``SetParametersResult(successful=False)``).
+
+Instrumentation
+    :class:`Stat` keeps durations (µs) of the last diagnostics window exactly and
+    of the whole run in a 1 %-wide log histogram; each node publishes a
+    ``diagnostic_msgs/DiagnosticArray`` on ``/diagnostics`` at 1 Hz (wall clock,
+    also in lockstep) and prints a summary when it exits.
+
+Executor
+    ``rclpy.experimental.EventsExecutor`` by default, ``SingleThreadedExecutor``
+    with ``CARTPOLE_EXECUTOR=single`` or the ``executor`` parameter.  Always
+    ``spin_once(timeout_sec=...)`` in a loop: in this rclpy build the
+    EventsExecutor's ``spin()`` without a timeout burns a core and runs nothing.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Callable
+
+import yaml
+
+from cartpole_ros.errors import CartpoleError
+from cartpole_ros.rig import FIELDS as RIG_FIELDS
+
+EXECUTORS = ("events", "single")
+EXECUTOR_ENV = "CARTPOLE_EXECUTOR"
+SPIN_TIMEOUT_S = 0.25
+DIAGNOSTICS_PERIOD_S = 1.0
+
+
+# --------------------------------------------------------------------------- defaults
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def shipped_defaults(node_name: str) -> tuple[dict, str | None]:
+    """Flat ``{name: value}`` of the shipped config/gains.yaml for ``node_name``.
+
+    Returns ``({}, reason)`` when the file cannot be found or read, so a node given
+    every value in its own params file can still start; a parameter left without a
+    value is then refused with that reason.
+    """
+    from cartpole_ros.paths import config_path
+
+    try:
+        path = config_path("gains.yaml")
+        doc = yaml.safe_load(path.read_text())
+    except CartpoleError as exc:
+        return {}, str(exc)
+    except (OSError, yaml.YAMLError) as exc:
+        return {}, f"cannot read the shipped gains file: {exc}".replace("\n", " ")
+    if not isinstance(doc, dict):
+        return {}, f"{path}: not a ROS 2 parameter file"
+    out: dict = {}
+    for section in ("/**", node_name):
+        block = doc.get(section)
+        if isinstance(block, dict) and isinstance(block.get("ros__parameters"), dict):
+            out.update(_flatten(block["ros__parameters"]))
+    return out, None
+
+
+# --------------------------------------------------------------------------- parameters
+
+_TYPE_WORD = {
+    "double": "a number",
+    "integer": "an integer",
+    "bool": "true or false",
+    "string": "a string",
+    "double[]": "a list of numbers",
+}
+
+
+@dataclass(frozen=True)
+class Param:
+    """One declared parameter.
+
+    ``default`` is used when the shipped config/gains.yaml has no value for
+    ``name``; ``None`` means the value must come from a file.  ``lo``/``hi``
+    become a FloatingPointRange / IntegerRange.  ``check(value) -> reason | None``
+    adds a per-value rule (length and finiteness are checked for every array).
+    """
+
+    name: str
+    type: str
+    description: str
+    read_only: bool = False
+    lo: float | None = None
+    hi: float | None = None
+    length: int | None = None
+    default: object = None
+    check: Callable | None = None
+    dynamic: bool = False  # informational records (design.*): any type
+    optional: bool = False  # may stay unset (value None): declared by type only
+
+
+def _ptype(kind: str):
+    from rclpy.parameter import Parameter
+
+    return {
+        "double": Parameter.Type.DOUBLE,
+        "integer": Parameter.Type.INTEGER,
+        "bool": Parameter.Type.BOOL,
+        "string": Parameter.Type.STRING,
+        "double[]": Parameter.Type.DOUBLE_ARRAY,
+    }[kind]
+
+
+def _coerce(value, kind: str):
+    """A value from the shipped YAML as the declared type (ints in a float list, ...)."""
+    if kind == "double" and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if kind == "double[]" and isinstance(value, list):
+        return [float(v) if isinstance(v, int) and not isinstance(v, bool) else v for v in value]
+    return value
+
+
+def plain(value):
+    """A parameter value as plain Python (arrays -> list of float)."""
+    if isinstance(value, (list, tuple)) or type(value).__name__ == "array":
+        return [float(v) for v in value]
+    return value
+
+
+def check_value(spec: Param, value) -> str | None:
+    """Reason ``value`` is not acceptable for ``spec`` (rclpy checks type, range, read-only)."""
+    if spec.dynamic:
+        return None
+    if spec.type == "double":
+        if not math.isfinite(value):
+            return f"must be finite, got {value}"
+        if (spec.lo is not None and value < spec.lo) or (spec.hi is not None and value > spec.hi):
+            return f"must be within {_range_text(spec)}, got {value:g}"
+    elif spec.type == "integer":
+        if (spec.lo is not None and value < spec.lo) or (spec.hi is not None and value > spec.hi):
+            return f"must be within {_range_text(spec)}, got {value}"
+    elif spec.type == "double[]":
+        values = plain(value)
+        if spec.length is not None and len(values) != spec.length:
+            return f"must have {spec.length} entries, got {len(values)}"
+        if not all(math.isfinite(v) for v in values):
+            return "has a non-finite entry"
+    if spec.check is not None:
+        return spec.check(plain(value))
+    return None
+
+
+def _range_text(spec: Param) -> str:
+    lo = "-inf" if spec.lo is None else f"{spec.lo:g}"
+    hi = "inf" if spec.hi is None else f"{spec.hi:g}"
+    return f"[{lo}, {hi}]"
+
+
+def rig_params() -> list[Param]:
+    """``rig.*``: the rig the design was made for (read-only; from config/rig.yaml)."""
+    out = []
+    for key, (desc, _check) in RIG_FIELDS.items():
+        kind = "integer" if key.startswith("encoder_counts") else "double"
+        out.append(Param(f"rig.{key}", kind, f"rig: {desc} (from config/rig.yaml via the design)",
+                         read_only=True, lo=0 if kind == "double" else 1,
+                         hi=1e12 if kind == "double" else 2**31 - 1))
+    return out
+
+
+def rig_from_values(values: dict):
+    from cartpole_ros.rig import validate_rig_dict
+
+    return validate_rig_dict({k: values[f"rig.{k}"] for k in RIG_FIELDS}, "parameters rig.*")
+
+
+def design_record_params(defaults: dict) -> list[Param]:
+    """``design.*``: how the gains were made (informational, read-only, any type)."""
+    return [Param(k, "dynamic", "design record of config/gains.yaml (informational)", read_only=True,
+                  default=v, dynamic=True)
+            for k, v in defaults.items() if k.startswith("design.")]
+
+
+def _descriptor(spec: Param):
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    kw = {"description": spec.description, "read_only": spec.read_only}
+    if spec.dynamic:
+        kw["dynamic_typing"] = True
+    elif spec.type == "double" and (spec.lo is not None or spec.hi is not None):
+        lo = -1e300 if spec.lo is None else float(spec.lo)
+        hi = 1e300 if spec.hi is None else float(spec.hi)
+        kw["floating_point_range"] = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+    elif spec.type == "integer" and (spec.lo is not None or spec.hi is not None):
+        lo = -(2**63) if spec.lo is None else int(spec.lo)
+        hi = 2**63 - 1 if spec.hi is None else int(spec.hi)
+        kw["integer_range"] = [IntegerRange(from_value=lo, to_value=hi, step=1)]
+    if spec.length is not None:
+        kw["additional_constraints"] = f"exactly {spec.length} entries"
+    return ParameterDescriptor(**kw)
+
+
+def declare(node, specs: list[Param], defaults: dict, missing_reason: str | None) -> dict:
+    """Declare ``specs`` on ``node``; returns ``{name: plain value}``.
+
+    Raises CartpoleError (one line, naming the parameter) for a wrong type, an
+    out-of-range or invalid value, or a parameter without any value.
+    """
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+    values = {}
+    overrides = getattr(node, "_parameter_overrides", None) or {}
+    for spec in specs:
+        default = defaults.get(spec.name, spec.default) if not spec.dynamic else spec.default
+        # Leniency at start only: `-p duration_s:=10` or `K: [1, 2, 3, 4]` in a file mean floats.
+        # (A run-time `ros2 param set` keeps rclpy's strict typing.)
+        lenient = _integers_as_floats(overrides.get(spec.name), spec.type)
+        try:
+            if lenient is not None:
+                p = node.declare_parameter(spec.name, lenient, _descriptor(spec), ignore_override=True)
+            elif spec.dynamic:
+                p = node.declare_parameter(spec.name, default, _descriptor(spec))
+            elif default is None:
+                p = node.declare_parameter(spec.name, _ptype(spec.type), _descriptor(spec))
+            else:
+                p = node.declare_parameter(spec.name, _coerce(default, spec.type), _descriptor(spec))
+        except InvalidParameterTypeException as exc:
+            got = _first_line(exc).split(" of type ", 1)[-1].split(",", 1)[0].strip("'")
+            raise CartpoleError(f"parameter '{spec.name}' ({spec.description}) must be "
+                                f"{_TYPE_WORD.get(spec.type, spec.type)}, got {got.lower().replace('_', ' ')}") from None
+        except InvalidParameterValueException as exc:
+            text = _first_line(exc)
+            text = text.split("Reason: ", 1)[-1].removesuffix(f": {spec.name}")
+            raise CartpoleError(f"parameter '{spec.name}' ({spec.description}): {text}") from None
+        if p.type_ == p.Type.NOT_SET and spec.optional:
+            values[spec.name] = None
+            continue
+        if p.type_ == p.Type.NOT_SET:
+            why = f" ({missing_reason})" if missing_reason else ""
+            raise CartpoleError(f"parameter '{spec.name}' ({spec.description}) has no value: "
+                                f"not in the params file nor in the shipped config/gains.yaml{why}")
+        value = plain(p.value)
+        reason = check_value(spec, value)
+        if reason:
+            raise CartpoleError(f"parameter '{spec.name}' ({spec.description}) {reason}")
+        values[spec.name] = value
+    return values
+
+
+def _integers_as_floats(override, kind: str):
+    """The override's value as floats when a double (array) parameter was given integers, else None."""
+    if override is None or kind not in ("double", "double[]"):
+        return None
+    value = override.value
+    if kind == "double" and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if kind == "double[]" and not isinstance(value, (str, bytes)) and hasattr(value, "__len__") and len(value) \
+            and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+        return [float(v) for v in value]
+    return None
+
+
+def _first_line(exc) -> str:
+    return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+
+
+# --------------------------------------------------------------------------- instrumentation
+
+_LOG_STEP = math.log(1.01)  # 1 % bins
+_MIN_US = 0.01
+_NBINS = int(math.log(1e9 / _MIN_US) / _LOG_STEP) + 2
+
+
+class Stat:
+    """Non-negative durations in µs (or any unit): last window exactly, whole run in a histogram."""
+
+    __slots__ = ("window", "bins", "n", "total", "max")
+
+    def __init__(self):
+        self.window: list[float] = []
+        self.bins = [0] * _NBINS
+        self.n = 0
+        self.total = 0.0
+        self.max = 0.0
+
+    def add(self, v: float) -> None:
+        self.window.append(v)
+        self.n += 1
+        self.total += v
+        if v > self.max:
+            self.max = v
+        if v > _MIN_US:
+            b = int(math.log(v / _MIN_US) / _LOG_STEP) + 1
+            if b >= _NBINS:
+                b = _NBINS - 1
+        else:
+            b = 0
+        self.bins[b] += 1
+
+    def take_window(self) -> tuple[int, float, float, float]:
+        """(n, p50, p99, max) of the values since the last call; clears the window."""
+        w = self.window
+        self.window = []
+        if not w:
+            return 0, math.nan, math.nan, math.nan
+        w.sort()
+        return len(w), _pct_sorted(w, 50), _pct_sorted(w, 99), w[-1]
+
+    def percentile(self, q: float) -> float:
+        """Whole-run percentile (to 1 %), nan when empty."""
+        if not self.n:
+            return math.nan
+        rank = q / 100.0 * self.n
+        acc = 0
+        for b, c in enumerate(self.bins):
+            acc += c
+            if acc >= rank and c:
+                if b == 0:
+                    return 0.0
+                return min(_MIN_US * math.exp((b - 0.5) * _LOG_STEP), self.max)
+        return self.max
+
+    def summary(self, unit: str = "us", scale: float = 1.0) -> str:
+        if not self.n:
+            return "none"
+        return (f"p50 {self.percentile(50) * scale:.3g} {unit}, p99 {self.percentile(99) * scale:.3g} {unit}, "
+                f"max {self.max * scale:.3g} {unit} (n {self.n})")
+
+
+def _pct_sorted(w: list[float], q: float) -> float:
+    """Linear-interpolated percentile of a sorted list (numpy's default)."""
+    if len(w) == 1:
+        return w[0]
+    pos = q / 100.0 * (len(w) - 1)
+    i = int(pos)
+    f = pos - i
+    return w[i] if i + 1 >= len(w) else w[i] * (1 - f) + w[i + 1] * f
+
+
+# --------------------------------------------------------------------------- base node
+
+class NodeMixin:
+    """Shared behaviour; the node classes inherit from ``(NodeMixin, rclpy.node.Node)``."""
+
+    NODE_NAME = "cartpole"
+
+    def setup_common(self, specs: list[Param]) -> dict:
+        """Declare ``specs`` (+ executor, design record), wire the set-callbacks and diagnostics."""
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.clock import Clock, ClockType
+
+        from cartpole_ros import topics
+
+        defaults, reason = shipped_defaults(self.NODE_NAME)
+        env_exec = os.environ.get(EXECUTOR_ENV, "events").strip() or "events"
+        specs = list(specs) + [
+            Param("executor", "string",
+                  f"executor: 'events' (rclpy.experimental.EventsExecutor) or 'single' (SingleThreadedExecutor); "
+                  f"default from ${EXECUTOR_ENV}", read_only=True, default=env_exec,
+                  check=lambda v: None if v in EXECUTORS else f"must be one of {', '.join(EXECUTORS)}, got {v!r}"),
+        ] + design_record_params(defaults)
+        self._specs = {s.name: s for s in specs}
+        values = declare(self, specs, defaults, reason)
+        self.params = values
+        problem = self.cross_check(values, set(values))
+        if problem:
+            raise CartpoleError(problem)
+        self._warn_unknown_overrides(defaults)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._post_set_parameters)
+        self._throttle: dict[str, float] = {}
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.qos_profile())
+        self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics, clock=self._steady)
+        self._started_mono = time.monotonic()
+        return values
+
+    # -- parameters ---------------------------------------------------------
+    def cross_check(self, values: dict, changed: set) -> str | None:  # noqa: ARG002 - for subclasses
+        """Rules across parameters (stability of K/L); reason or None."""
+        return None
+
+    def apply_parameters(self, changed: set) -> None:
+        """Take accepted new values into use (they are already in ``self.params``)."""
+
+    def _on_set_parameters(self, parameters):
+        from rcl_interfaces.msg import SetParametersResult
+
+        values = dict(self.params)
+        changed = set()
+        for p in parameters:
+            spec = self._specs.get(p.name)
+            if spec is None:
+                continue  # use_sim_time and friends: rclpy's business
+            value = plain(p.value)
+            if value is None and spec.optional:
+                values[p.name] = None
+                changed.add(p.name)
+                continue
+            reason = check_value(spec, value)
+            if reason:
+                return SetParametersResult(successful=False, reason=f"{p.name} {reason}")
+            values[p.name] = value
+            changed.add(p.name)
+        if changed:
+            reason = self.cross_check(values, changed)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _post_set_parameters(self, parameters):
+        changed = set()
+        for p in parameters:
+            if p.name in self._specs:
+                self.params[p.name] = plain(p.value)
+                changed.add(p.name)
+        if changed:
+            self.apply_parameters(changed)
+            self.get_logger().info("parameters set: " + ", ".join(f"{n} = {self.params[n]}" for n in sorted(changed)))
+
+    def lockstep_needs_sim_time(self) -> None:
+        """Observer/controller: lockstep implies use_sim_time (the plant's /clock)."""
+        if self.params.get("lockstep") and not self.get_parameter("use_sim_time").value:
+            from rclpy.parameter import Parameter
+
+            self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+            self.get_logger().info("lockstep: use_sim_time set to true (time comes from the plant's /clock)")
+
+    def _warn_unknown_overrides(self, defaults: dict) -> None:
+        overrides = getattr(self, "_parameter_overrides", None) or {}
+        known = set(self._specs) | set(defaults) | {"use_sim_time", "start_type_description_service"}
+        unknown = sorted(n for n in overrides if n not in known and not n.startswith(("qos_overrides.", "rig.", "design.")))
+        # Names of the shared '/**' section and of the other nodes are not typos.
+        unknown = [n for n in unknown if n not in _ALL_NODE_PARAMS]
+        if unknown:
+            self.get_logger().warning(f"ignoring unknown parameter(s): {', '.join(unknown)}")
+
+    def loop_publisher(self, msg_type, topic: str):
+        """A publisher with the contract's QoS whose history, depth and reliability can be
+        overridden the standard way: ``-p qos_overrides./cartpole/true_state.publisher.depth:=6000``
+        (e.g. for a recorder that must not lose a lockstep sample when it falls behind)."""
+        from rclpy.qos_overriding_options import QoSOverridingOptions
+
+        from cartpole_ros import topics
+
+        pub = self.create_publisher(msg_type, topic, topics.qos_profile(),
+                                    qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        self.__dict__.setdefault("_loop_pubs", []).append((topic, pub))
+        return pub
+
+    # -- logging ------------------------------------------------------------
+    def throttled(self, key: str, period_s: float = 1.0) -> bool:
+        """True at most once per ``period_s`` (wall) for ``key``."""
+        now = time.monotonic()
+        last = self._throttle.get(key)
+        if last is not None and now - last < period_s:
+            return False
+        self._throttle[key] = now
+        return True
+
+    def warn_throttled(self, key: str, text: str, period_s: float = 1.0) -> None:
+        if self.throttled(key, period_s):
+            self.get_logger().warning(text)
+
+    # -- diagnostics --------------------------------------------------------
+    def diagnostic_status(self) -> tuple[int, str, list[tuple[str, object]]]:
+        """(level 0 OK / 1 WARN / 2 ERROR, message, [(key, value), ...]) for this window."""
+        return 0, "OK", []
+
+    def diagnostics_stamp_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _publish_diagnostics(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        from cartpole_ros import topics
+
+        level, message, values = self.diagnostic_status()
+        # Matched subscribers of each loop publisher (a recorder / test can wait for its own match).
+        values = list(values) + [(f"subscribers {t}", pub.get_subscription_count())
+                                 for t, pub in self.__dict__.get("_loop_pubs", [])]
+        msg = DiagnosticArray()
+        msg.header.stamp = topics.time_msg(self.diagnostics_stamp_ns())
+        status = DiagnosticStatus()
+        status.level = bytes([level])
+        status.name = f"cartpole_ros: {self.get_name()}"
+        status.message = message
+        status.hardware_id = "cartpole_sim" if self.NODE_NAME == "plant_node" else ""
+        status.values = [KeyValue(key=k, value=_fmt(v)) for k, v in values]
+        msg.status = [status]
+        self._diag_pub.publish(msg)
+
+    def summary_lines(self) -> list[str]:
+        return []
+
+    def print_summary(self) -> None:
+        try:
+            lines = self.summary_lines()
+        except Exception as exc:  # noqa: BLE001 - a summary must never turn a clean exit into a crash
+            lines = [f"(no summary: {type(exc).__name__}: {exc})"]
+        for line in lines:
+            print(f"{self.NODE_NAME} summary: {line}", flush=True)
+
+    # -- spinning -----------------------------------------------------------
+    def spin(self) -> None:
+        import rclpy
+
+        executor = make_executor(self.params.get("executor", "events"))
+        executor.add_node(self)
+        try:
+            while rclpy.ok():
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+        finally:
+            try:
+                executor.remove_node(self)
+            except Exception:  # noqa: BLE001 - context already gone after a signal
+                pass
+
+
+def _fmt(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.6g}"
+    return str(v)
+
+
+# Parameter names any node accepts without a warning (shared /** keys come from the file).
+_ALL_NODE_PARAMS = {
+    "sensor_rate_hz", "physics_rate_hz", "initial_state", "command_timeout_s", "noise_seed",
+    "hold_until_first_command", "push_cart_impulse_ns", "kick_pendulum_rad_s", "lockstep",
+    "lockstep_timeout_s", "paused", "duration_s", "start_timeout_s", "executor",
+    "L", "initial_estimate", "K", "Nbar", "reference", "reference_schedule", "theta_trip_rad",
+    "estimate_timeout_s", "rate_hz", "Ad", "Bd", "C",
+}
+
+
+def make_executor(kind: str):
+    if kind == "single":
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor()
+    from rclpy.experimental import EventsExecutor
+
+    return EventsExecutor()
+
+
+# --------------------------------------------------------------------------- main
+
+def precheck_args(args: list[str]) -> str | None:
+    """YAML syntax of ``--params-file`` files and ``-p name:=value`` values, before rcl sees them.
+
+    rcl's own parse errors are several lines of C-level detail; this gives one line.
+    """
+    it = iter(range(len(args)))
+    for i in it:
+        tok = args[i]
+        nxt = args[i + 1] if i + 1 < len(args) else None
+        if tok == "--params-file" and nxt is not None:
+            try:
+                with open(nxt) as fh:
+                    doc = yaml.safe_load(fh)
+            except OSError as exc:
+                return f"cannot read params file {nxt}: {exc.strerror or exc}"
+            except yaml.YAMLError as exc:
+                mark = getattr(exc, "problem_mark", None)
+                where = f" (line {mark.line + 1})" if mark is not None else ""
+                problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+                return f"params file {nxt}: malformed YAML{where}: {problem}"
+            if not isinstance(doc, dict):
+                return f"params file {nxt}: not a ROS 2 parameter file (expected a mapping of node names)"
+        elif tok in ("-p", "--param") and nxt is not None:
+            name, sep, value = nxt.partition(":=")
+            if not sep:
+                return f"parameter override {nxt!r}: expected name:=value"
+            try:
+                yaml.safe_load(value)
+            except yaml.YAMLError:
+                return f"parameter '{name}': malformed value {value!r}"
+    return None
+
+
+@contextmanager
+def _stderr_captured():
+    """Hold fd 2 in a temp file (rcl prints its own multi-line errors there); yields a getter."""
+    saved = os.dup(2)
+    tmp = tempfile.TemporaryFile(mode="w+b")
+    os.dup2(tmp.fileno(), 2)
+    box = {"text": ""}
+    try:
+        yield box
+    finally:
+        sys.stderr.flush()
+        os.dup2(saved, 2)
+        os.close(saved)
+        tmp.seek(0)
+        box["text"] = tmp.read().decode(errors="replace")
+        tmp.close()
+
+
+def run(node_factory, node_name: str, args=None) -> int:
+    """``main()`` of a node: 0 on SIGINT/SIGTERM, 2 with one line on a user error."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    argv = list(sys.argv if args is None else args)
+    problem = precheck_args(argv)
+    if problem:
+        print(f"{node_name}: error: {problem}", file=sys.stderr, flush=True)
+        return 2
+    try:
+        with _stderr_captured() as captured:
+            try:
+                rclpy.init(args=argv)
+                init_error = None
+            except Exception as exc:  # noqa: BLE001 - RCLError: bad --ros-args
+                init_error = _first_line(exc)
+        if init_error is not None:
+            detail = init_error.replace("failed to initialize rcl: ", "")
+            print(f"{node_name}: error: {detail}", file=sys.stderr, flush=True)
+            return 2
+        if captured["text"]:
+            sys.stderr.write(captured["text"])
+            sys.stderr.flush()
+        node = None
+        try:
+            try:
+                node = node_factory()
+            except CartpoleError as exc:
+                print(f"{node_name}: error: {exc}", file=sys.stderr, flush=True)
+                return 2
+            try:
+                node.spin()
+            finally:
+                node.print_summary()
+        finally:
+            if node is not None:
+                try:
+                    node.destroy_node()
+                except Exception:  # noqa: BLE001
+                    pass
+            rclpy.try_shutdown()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    return 0

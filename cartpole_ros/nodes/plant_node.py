@@ -1,0 +1,579 @@
+"""plant_node: the simulated rig (a thin rclpy shell over :class:`cartpole_ros.plant.PlantSimulator`).
+
+Publishes /cartpole/joint_states (quantised encoders) and /cartpole/true_state at
+the sensor rate, subscribes /cartpole/voltage_cmd and holds the latest valid
+voltage (ZOH, clamped to +-V_max).  The nonlinear model is integrated by RK4 on
+its own physics grid (``physics_rate_hz``), independent of the sensor rate.
+
+Real-time mode (default)
+    A wall-clock timer takes the samples.  Before a sample is measured the model
+    is integrated up to the sample time; when a command arrives the model is
+    first integrated up to its arrival time with the old voltage, then the new
+    voltage is held.  ``hold_until_first_command``: the state is held at the
+    initial state (as a hand holds the real pendulum) until the first valid
+    command arrives; the physics clock starts then.
+Lockstep mode (``lockstep: true``)
+    The plant owns /clock: sample k has stamp t_k = k/sensor_rate_hz (simulated
+    time from 0), and the plant integrates one period and takes sample k+1 only
+    when the command stamped t_k has arrived (or after ``lockstep_timeout_s`` of
+    wall time, counted).  u_k is applied from t_k: exactly the one-sample
+    structure of :func:`cartpole_ros.simulate.simulate`.
+
+Commands are refused (counted, logged throttled, never applied) when malformed,
+non-finite, stamped more than ``command_timeout_s`` in the past (or future), or
+not newer than the last applied one.  Watchdog: no valid command for longer than
+``command_timeout_s`` -> 0 V and a throttled warning.
+
+Services: ``~/reset`` (std_srvs/Trigger: back to ``initial_state``),
+``~/push_cart`` (Trigger: cart impulse of ``push_cart_impulse_ns`` N*s),
+``~/kick_pendulum`` (Trigger: adds ``kick_pendulum_rad_s`` to the pendulum rate).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import deque
+
+from rclpy.node import Node
+
+from cartpole_ros import topics
+from cartpole_ros.errors import CartpoleError
+from cartpole_ros.nodes.common import NodeMixin, Param, Stat, rig_from_values, rig_params, run
+from cartpole_ros.plant import PlantSimulator
+
+NODE_NAME = "plant_node"
+LOCKSTEP_RESEND_S = 0.25  # re-publish an unanswered lockstep sample this often (idempotent downstream)
+SUPERVISOR_PERIOD_S = 0.01
+PENDING_MAX = 4096  # samples remembered for latency matching
+
+
+def plant_params() -> list[Param]:
+    def _state(v):
+        return None if len(v) == 4 else f"must have 4 entries, got {len(v)}"
+
+    return rig_params() + [
+        Param("rate_hz", "double", "loop rate the gains were designed for, Hz (read-only design record)",
+              read_only=True, lo=1e-3, hi=1e6),
+        Param("sensor_rate_hz", "double", "encoder sampling rate = loop rate, Hz", read_only=True, lo=1e-3, hi=1e5),
+        Param("physics_rate_hz", "double",
+              "integration rate of the nonlinear model (fixed-step RK4), Hz; >= sensor_rate_hz "
+              "(an integer multiple of it in lockstep)", read_only=True, lo=1e-3, hi=1e7),
+        Param("initial_state", "double[]",
+              "initial state [x m, theta rad, xdot m/s, thetadot rad/s]; used at start and by ~/reset",
+              length=4, check=_state),
+        Param("command_timeout_s", "double",
+              "watchdog: 0 V after this long without a valid command; commands stamped older are refused, s",
+              lo=1e-4, hi=60.0),
+        Param("noise_seed", "integer", "seed of the measurement-noise generator (noise std from rig.*)",
+              read_only=True, lo=0, hi=2**31 - 1),
+        Param("hold_until_first_command", "bool",
+              "real-time mode: hold the initial state until the first valid command arrives (after start and "
+              "after ~/reset), as a hand holds the real pendulum", default=True),
+        Param("push_cart_impulse_ns", "double", "impulse ~/push_cart applies to the cart, N*s",
+              lo=-100.0, hi=100.0, default=0.1),
+        Param("kick_pendulum_rad_s", "double", "angular-rate step ~/kick_pendulum gives the pendulum, rad/s",
+              lo=-100.0, hi=100.0, default=0.2),
+        Param("lockstep", "bool", "lockstep mode: own /clock, advance one period per answered sample",
+              read_only=True, default=False),
+        Param("lockstep_timeout_s", "double",
+              "lockstep: wall seconds to wait for the command answering a sample before advancing "
+              "without it (counted)", lo=1e-3, hi=3600.0, default=1.0),
+        Param("paused", "bool", "lockstep: do not take the next sample while true", default=False),
+        Param("duration_s", "double",
+              "stop sampling after this much plant time (s; simulated time in lockstep); 0 = run until stopped",
+              read_only=True, lo=0.0, hi=1e9, default=0.0),
+        Param("start_timeout_s", "double",
+              "lockstep: wall seconds to wait for a voltage_cmd publisher and a joint_states subscriber "
+              "before the first sample (then start anyway, with a warning)", lo=0.0, hi=3600.0, default=10.0),
+    ]
+
+
+class PlantNode(NodeMixin, Node):
+    NODE_NAME = NODE_NAME
+
+    def __init__(self):
+        super().__init__(NODE_NAME)
+        p = self.setup_common(plant_params())
+        self.rig = rig_from_values(p)
+        self.lockstep = bool(p["lockstep"])
+        self.rate = p["sensor_rate_hz"]
+        self.period_ns = int(round(1e9 / self.rate))
+        self.substeps = int(round(p["physics_rate_hz"] / self.rate))
+        self.sim = PlantSimulator(self.rig, p["physics_rate_hz"], p["initial_state"], seed=p["noise_seed"])
+        if abs(p["rate_hz"] - self.rate) > 1e-9 * self.rate:
+            self.get_logger().warning(f"sensor_rate_hz {self.rate:g} Hz differs from the design's rate_hz "
+                                      f"{p['rate_hz']:g} Hz: the discrete gains assume {p['rate_hz']:g} Hz")
+        if self.get_parameter("use_sim_time").value:
+            self.get_logger().warning("use_sim_time is ignored by the plant: it keeps (and, in lockstep, "
+                                      "publishes) the time itself")
+        self._apply_timeout()
+        qos = topics.qos_profile()
+        self._js = topics.make_joint_states()
+        self._ts = topics.make_true_state()
+        self._js_pub = self.loop_publisher(type(self._js), topics.JOINT_STATES)
+        self._ts_pub = self.loop_publisher(type(self._ts), topics.TRUE_STATE)
+        self._cmd_sub = self.create_subscription(type(self._js), topics.VOLTAGE_CMD,
+                                                 self._on_command_lockstep if self.lockstep else self._on_command, qos)
+        from std_srvs.srv import Trigger
+
+        self.create_service(Trigger, "~/reset", self._srv_reset)
+        self.create_service(Trigger, "~/push_cart", self._srv_push_cart)
+        self.create_service(Trigger, "~/kick_pendulum", self._srv_kick_pendulum)
+
+        # counters
+        self.samples = 0
+        self.commands_applied = 0
+        self.saturated_commands = 0
+        self.refused_nonfinite = 0
+        self.refused_malformed = 0
+        self.refused_stale = 0
+        self.refused_future = 0
+        self.ignored_old = 0
+        self.unanswered = 0
+        self.overruns = 0
+        self.watchdog_trips = 0
+        self.end_stop_hits = 0
+        self.lockstep_timeouts = 0
+        self.lockstep_resends = 0
+        self.latency = Stat()  # us, sample stamp -> command arrival
+        self.sample_cb = Stat()  # us
+        self.command_cb = Stat()  # us
+        self.jitter = Stat()  # us, |interval - period|
+        self._window_refused = 0
+        self._watchdog_trip_delay_ms = math.nan
+
+        # state of the loop
+        self._cmd_active = False  # a valid command is being held (not timed out)
+        self._ever_commanded = False
+        self._last_cmd_stamp = -(1 << 62)
+        self._last_cmd_arrival = 0
+        self._hits_seen = 0
+        self._latest_sample_stamp = -(1 << 62)
+        self._last_sample_ns = None
+        self._done = False
+        self._duration_ns = int(round(p["duration_s"] * 1e9))
+        self._queued: list[tuple[str, float]] = []  # lockstep: disturbances/reset for the next advance
+
+        if self.lockstep:
+            from rosgraph_msgs.msg import Clock
+
+            if abs(p["physics_rate_hz"] / self.rate - self.substeps) > 1e-9:
+                raise CartpoleError(f"parameter 'physics_rate_hz' ({p['physics_rate_hz']:g} Hz) must be an integer "
+                                    f"multiple of sensor_rate_hz ({self.rate:g} Hz) in lockstep mode")
+            self._clock_msg = Clock()
+            self._clock_pub = self.loop_publisher(Clock, topics.CLOCK)
+            self._k = 0
+            self._t_ns = 0
+            self._ls_started = False
+            self._ls_awaiting = False
+            self._ls_sent = 0
+            self._ls_resends_now = 0
+            self._last_cmd_sim = 0
+            self._supervisor = self.create_timer(SUPERVISOR_PERIOD_S, self._ls_supervise, clock=self._steady)
+            self.get_logger().info(
+                f"lockstep: {self.rate:g} Hz samples, {self.substeps} RK4 steps each; waiting for a voltage_cmd "
+                f"publisher and a joint_states subscriber (at most {p['start_timeout_s']:g} s)")
+        else:
+            self._pending: dict[int, bool] = {}
+            self._pending_order: deque[int] = deque()
+            self._hold = bool(p["hold_until_first_command"])
+            self._t0 = None  # wall ns of plant time 0 (None: state held)
+            self._started_ns = time.time_ns()
+            self._timer = self.create_timer(1.0 / self.rate, self._on_sample, clock=self._steady)
+            self.get_logger().info(
+                f"real time: {self.rate:g} Hz samples, physics {p['physics_rate_hz']:g} Hz"
+                + ("; holding the initial state until the first valid command" if self._hold else ""))
+
+    # ------------------------------------------------------------------ parameters
+    def cross_check(self, values, changed):
+        try:
+            rig = rig_from_values(values)
+        except CartpoleError as exc:
+            return str(exc)
+        if values["physics_rate_hz"] < values["sensor_rate_hz"]:
+            return (f"physics_rate_hz ({values['physics_rate_hz']:g} Hz) must be >= sensor_rate_hz "
+                    f"({values['sensor_rate_hz']:g} Hz)")
+        x0 = values["initial_state"]
+        if abs(x0[0]) > rig.rail_half_length:
+            return f"initial_state x = {x0[0]:g} m is beyond the rail (|x| <= {rig.rail_half_length:g} m)"
+        return None
+
+    def _apply_timeout(self):
+        self.timeout_ns = int(self.params["command_timeout_s"] * 1e9)
+
+    def apply_parameters(self, changed):
+        if "command_timeout_s" in changed:
+            self._apply_timeout()
+        if "initial_state" in changed:
+            self.sim.initial_state = tuple(self.params["initial_state"])
+        if "hold_until_first_command" in changed and not self.lockstep:
+            self._hold = bool(self.params["hold_until_first_command"])
+
+    # ------------------------------------------------------------------ shared pieces
+    def _publish_sample(self, stamp: int) -> None:
+        sim = self.sim
+        x, th = sim.measure()
+        self._js_pub.publish(topics.write_measurement(self._js, stamp, x, th))
+        self._ts_pub.publish(topics.write_state(self._ts, stamp, sim.state))
+        self.samples += 1
+        self._latest_sample_stamp = stamp
+
+    def _check_end_stop(self) -> None:
+        hits = self.sim.end_stop_hits
+        if hits != self._hits_seen:
+            self.end_stop_hits += hits - self._hits_seen
+            self._hits_seen = hits
+            self.warn_throttled("endstop", f"cart hit the rail end stop at x = {self.sim.state[0]:+.3f} m "
+                                           f"({self.end_stop_hits} hits so far)")
+
+    def _refuse(self, kind: str, text: str) -> None:
+        self._window_refused += 1
+        self.warn_throttled("refused-" + kind, f"refused command: {text}")
+
+    def _read_command(self, msg):
+        """(stamp ns, volts) or None after counting a malformed / non-finite command."""
+        u = topics.read_voltage(msg)
+        stamp = topics.stamp_ns(msg)
+        if u is None:
+            self.refused_malformed += 1
+            self._refuse("malformed", f"not name [cart_motor] + effort [volts] (name {list(msg.name)}, "
+                                      f"{len(msg.effort)} efforts) ({self.refused_malformed} refused)")
+            return None
+        if not math.isfinite(u):
+            self.refused_nonfinite += 1
+            self._refuse("nonfinite", f"non-finite voltage {u} ({self.refused_nonfinite} refused)")
+            return None
+        return stamp, u
+
+    def _set_voltage(self, u: float) -> None:
+        self.sim.set_voltage(u)
+        if self.sim.saturated:
+            self.saturated_commands += 1
+        self.commands_applied += 1
+        if not self._cmd_active and self._ever_commanded:
+            self.get_logger().info("valid commands again: watchdog released")
+        self._cmd_active = True
+        self._ever_commanded = True
+
+    def _trip_watchdog(self, age_ns: int) -> None:
+        self.sim.set_voltage(0.0)
+        self._cmd_active = False
+        self.watchdog_trips += 1
+        self._watchdog_trip_delay_ms = age_ns / 1e6
+        self._throttle["watchdog-still"] = time.monotonic()  # the "still" reminder comes later
+        self.warn_throttled("watchdog", f"watchdog: no valid command for {age_ns / 1e6:.1f} ms "
+                                        f"(command_timeout_s {self.params['command_timeout_s']:g}): applying 0 V")
+
+    # ------------------------------------------------------------------ real-time mode
+    def _catch_up(self, now: int) -> None:
+        """Integrate to wall time ``now`` (watchdog cut-off applied at its exact time)."""
+        if self._t0 is None:
+            return
+        if self._cmd_active and now - self._last_cmd_arrival > self.timeout_ns:
+            cut = self._last_cmd_arrival + self.timeout_ns
+            self.sim.advance_to((cut - self._t0) * 1e-9)
+            self._trip_watchdog(self.timeout_ns)
+        self.sim.advance_to((now - self._t0) * 1e-9)
+        self._check_end_stop()
+
+    def _on_sample(self) -> None:
+        t_cb = time.perf_counter_ns()
+        now = time.time_ns()
+        if self._t0 is None and not self._hold:
+            self._t0 = now
+        self._catch_up(now)
+        self._publish_sample(now)
+        pending, order = self._pending, self._pending_order
+        pending[now] = True
+        order.append(now)
+        if len(order) > PENDING_MAX:
+            if pending.pop(order.popleft(), None) is not None:
+                self.unanswered += 1
+        if self._last_sample_ns is not None:
+            self.jitter.add(abs(now - self._last_sample_ns - self.period_ns) / 1e3)
+        self._last_sample_ns = now
+        if not self._cmd_active:
+            if self._ever_commanded:
+                self.warn_throttled("watchdog-still", "watchdog: still no valid command: holding 0 V", 2.0)
+            elif self._hold and self.throttled("waiting", 5.0) and now - self._started_ns > 2e9:
+                self.get_logger().info("waiting for the first valid command on /cartpole/voltage_cmd "
+                                       "(state held at initial_state)")
+        if self._duration_ns and self._t0 is not None and now - self._t0 >= self._duration_ns:
+            self._timer.cancel()
+            self._done = True
+            self.get_logger().info(f"duration_s reached after {self.samples} samples: sampling stopped")
+        self.sample_cb.add((time.perf_counter_ns() - t_cb) / 1e3)
+
+    def _on_command(self, msg) -> None:
+        t_cb = time.perf_counter_ns()
+        arrival = time.time_ns()
+        cmd = self._read_command(msg)
+        if cmd is None:
+            return
+        stamp, u = cmd
+        age = arrival - stamp
+        if age > self.timeout_ns:
+            self.refused_stale += 1
+            self._refuse("stale", f"stamp {age / 1e6:.1f} ms old (> command_timeout_s "
+                                  f"{self.params['command_timeout_s']:g}) ({self.refused_stale} refused)")
+            return
+        if age < -self.timeout_ns:
+            self.refused_future += 1
+            self._refuse("future", f"stamp {-age / 1e6:.1f} ms in the future ({self.refused_future} refused)")
+            return
+        if stamp <= self._last_cmd_stamp:
+            self.ignored_old += 1  # duplicate or overtaken by a newer command
+            return
+        if self._t0 is None:
+            self._t0 = arrival
+            self.get_logger().info("first valid command: state released, plant time starts")
+        else:
+            self._catch_up(arrival)
+        self._set_voltage(u)
+        self._last_cmd_stamp = stamp
+        self._last_cmd_arrival = arrival
+        if self._pending.pop(stamp, None) is not None:
+            self.latency.add(age / 1e3)
+            if stamp < self._latest_sample_stamp:
+                self.overruns += 1
+        self.command_cb.add((time.perf_counter_ns() - t_cb) / 1e3)
+
+    # ------------------------------------------------------------------ lockstep mode
+    def _ls_supervise(self) -> None:
+        if self._done or self.params["paused"]:
+            return
+        if not self._ls_started:
+            matched = self._cmd_sub.get_publisher_count() >= 1 and self._js_pub.get_subscription_count() >= 1
+            waited = time.monotonic() - self._started_mono
+            if matched or waited >= self.params["start_timeout_s"]:
+                if not matched:
+                    self.get_logger().warning(
+                        f"lockstep: starting after {waited:.1f} s without "
+                        + ("a voltage_cmd publisher" if self._cmd_sub.get_publisher_count() < 1
+                           else "a joint_states subscriber"))
+                else:
+                    self.get_logger().info("lockstep: loop matched, first sample")
+                self._ls_started = True
+                self._ls_publish()
+            return
+        if not self._ls_awaiting:
+            self._ls_publish()  # resumed after a pause
+            return
+        waited = (time.perf_counter_ns() - self._ls_sent) * 1e-9
+        if waited >= self.params["lockstep_timeout_s"]:
+            self.lockstep_timeouts += 1
+            self.warn_throttled("ls-timeout", f"lockstep: no command for sample t = {self._t_ns / 1e9:.4f} s "
+                                              f"after {waited:.2f} s: advancing without it "
+                                              f"({self.lockstep_timeouts} timeouts)")
+            self._ls_advance()
+        elif waited >= LOCKSTEP_RESEND_S * (self._ls_resends_now + 1):
+            # Re-send the same sample: a message lost before every link was matched.
+            # Observer and controller answer a repeated stamp with their stored answer.
+            self._ls_resends_now += 1
+            self.lockstep_resends += 1
+            self._clock_pub.publish(self._clock_msg)
+            self._js_pub.publish(self._js)
+            self._ts_pub.publish(self._ts)
+
+    def _ls_publish(self) -> None:
+        t_ns = self._t_ns
+        if self._duration_ns and t_ns > self._duration_ns:
+            self._done = True
+            self._ls_awaiting = False
+            self.get_logger().info(f"lockstep: duration_s reached: {self.samples} samples, t = "
+                                   f"{(t_ns - self.period_ns) / 1e9:.4f} s; sampling stopped")
+            return
+        self._ls_awaiting = True
+        self._ls_resends_now = 0
+        self._ls_sent = time.perf_counter_ns()
+        self._publish_sample(t_ns)
+        # /clock after the sample: the sample is on the loop's critical path, the clock is not
+        # (the controller's staleness check only needs a clock that is not ahead of t_k).
+        c = self._clock_msg.clock
+        c.sec, c.nanosec = divmod(t_ns, topics.NS)
+        self._clock_pub.publish(self._clock_msg)
+
+    def _ls_advance(self) -> None:
+        """Integrate one period from t_k (u_k held) and take sample k+1."""
+        t_cb = time.perf_counter_ns()
+        sim = self.sim
+        self._ls_awaiting = False
+        if self._cmd_active and self._t_ns - self._last_cmd_sim >= self.timeout_ns:
+            self._trip_watchdog(self._t_ns - self._last_cmd_sim)
+        reset = False
+        for kind, value in self._queued:
+            if kind == "reset":
+                reset = True
+            else:
+                self._apply_disturbance(kind, value)
+        self._queued.clear()
+        if reset:
+            self._do_reset()
+        else:
+            sim.step(self.substeps)
+            self._check_end_stop()
+        self._k += 1
+        self._t_ns = self._stamp_of(self._k)
+        self.sample_cb.add((time.perf_counter_ns() - t_cb) / 1e3)
+        if not self.params["paused"]:
+            self._ls_publish()
+
+    def _stamp_of(self, k: int) -> int:
+        return k * self.period_ns if 1e9 % self.rate == 0 else int(round(k * 1e9 / self.rate))
+
+    def _on_command_lockstep(self, msg) -> None:
+        t_cb = time.perf_counter_ns()
+        cmd = self._read_command(msg)
+        if cmd is None:
+            return
+        stamp, u = cmd
+        if not self._ls_awaiting or stamp != self._t_ns:
+            if stamp <= self._t_ns:
+                self.ignored_old += 1  # a repeated answer
+            else:
+                self.refused_future += 1
+                self._refuse("future", f"stamp {stamp / 1e9:.6f} s answers no sample (now t = "
+                                       f"{self._t_ns / 1e9:.6f} s)")
+            return
+        self._set_voltage(u)
+        self._last_cmd_stamp = stamp
+        self._last_cmd_sim = stamp
+        self.latency.add((t_cb - self._ls_sent) / 1e3)
+        self.command_cb.add((time.perf_counter_ns() - t_cb) / 1e3)
+        self._ls_advance()
+
+    # ------------------------------------------------------------------ services
+    def _apply_disturbance(self, kind: str, value: float) -> None:
+        if kind == "push":
+            self.sim.apply_cart_impulse(value)
+        else:
+            self.sim.kick_pendulum(value)
+
+    def _do_reset(self) -> None:
+        self.sim.reset(tuple(self.params["initial_state"]))
+        self._hits_seen = 0
+        self._cmd_active = False
+        self._ever_commanded = False
+        if not self.lockstep:
+            self._t0 = None if self._hold else time.time_ns()
+
+    def _now_or_queue(self, kind: str, value: float = 0.0) -> str:
+        if self.lockstep and self._ls_awaiting:
+            self._queued.append((kind, value))
+            return f"at t = {self._t_ns / 1e9:.4f} s (lockstep: before the next period)"
+        if not self.lockstep:
+            self._catch_up(time.time_ns())
+        if kind == "reset":
+            self._do_reset()
+        else:
+            self._apply_disturbance(kind, value)
+        return "now"
+
+    def _srv_reset(self, request, response):  # noqa: ARG002
+        when = self._now_or_queue("reset")
+        response.success = True
+        response.message = f"plant reset to initial_state {list(self.params['initial_state'])} {when}"
+        self.get_logger().info(response.message)
+        return response
+
+    def _srv_push_cart(self, request, response):  # noqa: ARG002
+        j = self.params["push_cart_impulse_ns"]
+        when = self._now_or_queue("push", j)
+        response.success = True
+        response.message = f"cart impulse {j:g} N*s applied {when}"
+        self.get_logger().info(response.message)
+        return response
+
+    def _srv_kick_pendulum(self, request, response):  # noqa: ARG002
+        w = self.params["kick_pendulum_rad_s"]
+        when = self._now_or_queue("kick", w)
+        response.success = True
+        response.message = f"pendulum kicked by {w:g} rad/s {when}"
+        self.get_logger().info(response.message)
+        return response
+
+    # ------------------------------------------------------------------ diagnostics
+    def diagnostics_stamp_ns(self) -> int:
+        return self._t_ns if self.lockstep else time.time_ns()
+
+    def _held(self) -> bool:
+        return (not self.lockstep) and self._t0 is None
+
+    def diagnostic_status(self):
+        n_lat, lat50, lat99, latmax = self.latency.take_window()
+        _, cb50, cb99, cbmax = self.sample_cb.take_window()
+        _, ccb50, ccb99, ccbmax = self.command_cb.take_window()
+        _, j50, j99, jmax = self.jitter.take_window()
+        refused = self._window_refused
+        self._window_refused = 0
+        values = [
+            ("mode", "lockstep" if self.lockstep else "realtime"),
+            ("samples", self.samples),
+            ("plant_time_s", self.sim.t),
+            ("state_held", self._held()),
+            ("applied_voltage_v", self.sim.voltage),
+            ("commands_applied", self.commands_applied),
+            ("saturated_commands", self.saturated_commands),
+            ("latency_ms_p50", lat50 / 1e3), ("latency_ms_p99", lat99 / 1e3), ("latency_ms_max", latmax / 1e3),
+            ("latency_window_n", n_lat),
+            ("latency_ms_p99_run", self.latency.percentile(99) / 1e3),
+            ("overruns", self.overruns),
+            ("unanswered_samples", self.unanswered),
+            ("refused_nonfinite", self.refused_nonfinite),
+            ("refused_malformed", self.refused_malformed),
+            ("refused_stale", self.refused_stale),
+            ("refused_future", self.refused_future),
+            ("ignored_old_or_duplicate", self.ignored_old),
+            ("watchdog_active", self._ever_commanded and not self._cmd_active),
+            ("watchdog_trips", self.watchdog_trips),
+            ("watchdog_trip_after_ms", self._watchdog_trip_delay_ms),
+            ("end_stop_hits", self.end_stop_hits),
+            ("at_end_stop", self.sim.at_end_stop),
+            ("sample_callback_us_p50", cb50), ("sample_callback_us_p99", cb99), ("sample_callback_us_max", cbmax),
+            ("command_callback_us_p50", ccb50), ("command_callback_us_p99", ccb99),
+            ("command_callback_us_max", ccbmax),
+            ("period_jitter_us_p50", j50), ("period_jitter_us_p99", j99), ("period_jitter_us_max", jmax),
+            ("lockstep_timeouts", self.lockstep_timeouts),
+            ("lockstep_resends", self.lockstep_resends),
+        ]
+        if self._ever_commanded and not self._cmd_active:
+            return 1, "watchdog: no valid command, 0 V applied", values
+        if self.sim.at_end_stop:
+            return 1, "cart at the rail end stop", values
+        if refused:
+            return 1, f"{refused} command(s) refused in the last second", values
+        if self._held():
+            return 0, "waiting for the first command (state held)", values
+        return 0, "OK", values
+
+    def summary_lines(self):
+        mode = "lockstep" if self.lockstep else "real time"
+        answered = self.latency.n
+        lines = [
+            f"{mode}, {self.samples} samples, plant time {self.sim.t:.3f} s, {self.commands_applied} commands applied "
+            f"({self.saturated_commands} saturated)",
+            f"sample -> command latency: {self.latency.summary('ms', 1e-3)}",
+            f"overruns (answered after the next sample): {self.overruns}"
+            + (f" ({100.0 * self.overruns / answered:.2f} %)" if answered else "")
+            + f", unanswered samples: {self.unanswered + (len(self._pending) if not self.lockstep else 0)}",
+            f"refused commands: {self.refused_nonfinite} non-finite, {self.refused_malformed} malformed, "
+            f"{self.refused_stale} stale, {self.refused_future} future/unmatched; {self.ignored_old} old/duplicate "
+            f"ignored",
+            f"watchdog trips: {self.watchdog_trips}, end-stop hits: {self.end_stop_hits}",
+            f"sample callback: {self.sample_cb.summary()}; command callback: {self.command_cb.summary()}",
+        ]
+        if self.lockstep:
+            lines.append(f"lockstep timeouts: {self.lockstep_timeouts}, resends: {self.lockstep_resends}")
+        else:
+            lines.append(f"period jitter: {self.jitter.summary()}")
+        return lines
+
+
+def main(args=None) -> int:
+    return run(PlantNode, NODE_NAME, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

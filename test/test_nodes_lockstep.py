@@ -1,0 +1,144 @@
+"""Lockstep mode (issue 5 item 1): the three-process graph equals the ideal in-process
+simulation to 1e-9 and two runs give identical message contents.
+
+The nodes' publishers get a history as deep as the run (the standard
+``qos_overrides.<topic>.publisher.depth`` parameters), so the probe - one busy
+Python process on a shared 2-core machine - cannot lose a sample when its
+receive thread falls behind (with the contract's keep-last 10 a reliable writer
+can only re-send the last 10).  The plant is started paused (``paused:=true``) so that the probe's subscriptions
+are matched before the first sample; the probe then un-pauses it through the
+parameter service.  The reference step comes from the controller's
+``reference_schedule`` (0.5 m at t = 1 s), which simulate() reproduces with
+step_reference(0.5, 1.0).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from rosgraph import REPO, wait_until
+from test_nodes_support import PARAMS, graph, probe, summary
+
+from cartpole_ros import topics
+
+DURATION_S = 10.0
+STEP_M, STEP_AT_S = 0.5, 1.0
+RECORDED = (topics.JOINT_STATES, topics.TRUE_STATE, topics.STATE_ESTIMATE, topics.VOLTAGE_CMD)
+
+
+def _dedupe(records):
+    """Sorted by stamp, one entry per stamp (a re-sent lockstep sample repeats the same content)."""
+    out = {}
+    for stamp, values in records:
+        if stamp in out:
+            assert out[stamp] == values, f"a repeated stamp {stamp} carried different content"
+        out[stamp] = values
+    return [(s, out[s]) for s in sorted(out)]
+
+
+def _deep(*topic_names, depth):
+    """Publisher history deep enough that a probe falling behind loses nothing (standard qos_overrides)."""
+    out = []
+    for t in topic_names:
+        out += ["-p", f"qos_overrides.{t}.publisher.depth:={depth}"]
+    return out
+
+
+def run_lockstep(tmp_path, duration: float = DURATION_S) -> dict:
+    n = int(round(duration * 500)) + 1
+    deep = n + 100
+    with graph(tmp_path) as g, probe(g.domain, record=RECORDED, depth=deep) as p:
+        g.start("plant_node", "-p", "lockstep:=true", "-p", f"duration_s:={duration}", "-p", "paused:=true",
+                *_deep(topics.JOINT_STATES, topics.TRUE_STATE, depth=deep))
+        for name, topic in (("observer_node", topics.STATE_ESTIMATE), ("controller_node", topics.VOLTAGE_CMD)):
+            g.start(name, "-p", "lockstep:=true", "-p", "use_sim_time:=true",
+                    "-p", f"reference_schedule:=[{STEP_AT_S},{STEP_M}]", *_deep(topic, depth=deep))
+        wait_until(lambda: p.matched(*RECORDED), 20, what="probe subscriptions matched")
+        # ...and the writers matched the probe (matching is per side; volatile writers send a
+        # late-matched reader nothing): the nodes report their publishers' match counts.
+        wait_until(lambda: p.subscribers_matched({
+            ("plant_node", topics.JOINT_STATES): 2, ("plant_node", topics.TRUE_STATE): 1,
+            ("observer_node", topics.STATE_ESTIMATE): 2, ("controller_node", topics.VOLTAGE_CMD): 3}),
+            20, what="node publishers matched to the probe")
+        t0 = time.monotonic()
+        res = p.set_parameters("plant_node", paused=False)
+        assert res[0].successful, res[0].reason
+        try:
+            wait_until(lambda: all(len(p.records[t]) >= n for t in RECORDED), 40, interval=0.1,
+                       what=f"{n} samples of each topic")
+        except AssertionError as exc:
+            counts = {t: len(p.records[t]) for t in RECORDED}
+            logs = "\n".join(f"--- {k}\n{g.log(k)[-2500:]}" for k in g.logs)
+            raise AssertionError(f"{exc}; got {counts}\n{logs}") from None
+        wall = time.monotonic() - t0
+        time.sleep(0.2)  # nothing beyond duration_s may come
+        records = {t: _dedupe(list(p.records[t])) for t in RECORDED}
+        for proc in g.started:
+            assert proc.poll() is None, f"a node died: {proc.args}"
+    plant_log = g.log("plant_node")
+    assert "lockstep timeouts: 0" in summary(plant_log, "plant_node"), plant_log[-3000:]
+    for t in RECORDED:
+        assert len(records[t]) == n, (t, len(records[t]))
+    print(f"\nlockstep: {n} samples ({duration:g} simulated s) in {wall:.2f} s wall = "
+          f"{duration / wall:.2f}x real time")
+    return {"records": records, "wall": wall, "log": plant_log}
+
+
+def shipped_design():
+    from cartpole_ros.design import design
+    from cartpole_ros.rig import load_rig
+
+    doc = yaml.safe_load(open(PARAMS))
+    common = doc["/**"]["ros__parameters"]
+    rec = common["design"]
+    d = design(load_rig(REPO / "config" / "rig.yaml"), q=rec["q"], r=rec["r"], observer_poles=rec["observer_poles"],
+               rate_hz=common["rate_hz"], observer=rec["observer"])
+    # The shipped file is this design (test_cli_design checks it is not stale).
+    assert list(d.Kd[0]) == doc["controller_node"]["ros__parameters"]["K"]
+    return d, doc
+
+
+@pytest.fixture(scope="module")
+def first_run(tmp_path_factory):
+    return run_lockstep(tmp_path_factory.mktemp("lockstep1"))
+
+
+def test_lockstep_equals_ideal_simulation(first_run):
+    from cartpole_ros.simulate import simulate, step_reference
+
+    d, doc = shipped_design()
+    plant = doc["plant_node"]["ros__parameters"]
+    ideal = simulate(d, DURATION_S, step_reference(STEP_M, STEP_AT_S), initial_state=tuple(plant["initial_state"]),
+                     initial_estimate=tuple(doc["observer_node"]["ros__parameters"]["initial_estimate"]),
+                     physics_rate_hz=plant["physics_rate_hz"], seed=plant["noise_seed"])
+    rec = first_run["records"]
+    stamps = np.array([s for s, _ in rec[topics.TRUE_STATE]])
+    assert np.array_equal(stamps, np.arange(len(stamps)) * 2_000_000)  # t_k = k Ts from 0, every sample once
+    for t in RECORDED:
+        assert [s for s, _ in rec[t]] == list(stamps), f"{t}: stamps differ from the samples'"
+    true = np.array([v for _, v in rec[topics.TRUE_STATE]])
+    meas = np.array([v for _, v in rec[topics.JOINT_STATES]])
+    est = np.array([v for _, v in rec[topics.STATE_ESTIMATE]])
+    u = np.array([v[0] for _, v in rec[topics.VOLTAGE_CMD]])
+    dev = {
+        "true_state": np.max(np.abs(true - ideal.state)),
+        "joint_states": np.max(np.abs(meas - ideal.measured)),
+        "state_estimate": np.max(np.abs(est - ideal.estimate)),
+        "voltage_cmd": np.max(np.abs(u - ideal.voltage)),
+    }
+    print("max |graph - simulate()|: " + ", ".join(f"{k} {v:.3g}" for k, v in dev.items()))
+    for k, v in dev.items():
+        assert v <= 1e-9, f"{k} deviates from simulate() by {v:g}"
+    # The run did something: the step was tracked, the pendulum stayed up.
+    assert abs(true[-1, 0] - STEP_M) < 0.01 and np.max(np.abs(true[:, 1])) < 0.05
+
+
+def test_two_lockstep_runs_identical(first_run, tmp_path):
+    second = run_lockstep(tmp_path)
+    for t in RECORDED:
+        a, b = first_run["records"][t], second["records"][t]
+        assert a == b, f"{t}: the two lockstep runs differ"

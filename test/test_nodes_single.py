@@ -1,0 +1,185 @@
+"""One node at a time, driven by the test: the plant refuses NaN and stale commands (and
+keeps running), applies a valid one, its watchdog zeroes it; the observer steps
+exactly like DiscreteObserver, predicts through a missing sample, drops an
+out-of-order one; the services answer.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from rosgraph import wait_until
+from test_nodes_support import PARAMS, graph, probe, summary
+
+from cartpole_ros import topics
+
+SHIPPED = yaml.safe_load(open(PARAMS))
+
+
+def _diag_int(p, node, key):
+    return int(p.diag(node).get(key, -1))
+
+
+def test_plant_refuses_nan_and_stale_commands_and_keeps_running(tmp_path):
+    from sensor_msgs.msg import JointState
+
+    with graph(tmp_path) as g, probe(g.domain, record=(topics.JOINT_STATES, topics.TRUE_STATE)) as p:
+        g.start("plant_node")
+        pub = p.publisher(JointState, topics.VOLTAGE_CMD)
+        wait_until(lambda: p.matched(topics.JOINT_STATES) and pub.get_subscription_count() >= 1, 20,
+                   what="plant matched")
+        wait_until(lambda: p.diag("plant_node"), 5, what="plant diagnostics")
+
+        def send(volts, stamp_ns):
+            pub.publish(topics.write_voltage(topics.make_voltage_cmd(), stamp_ns, volts))
+
+        send(math.nan, time.time_ns())  # NaN, fresh stamp
+        send(math.inf, time.time_ns())  # Inf
+        send(12.0, time.time_ns() - 1_000_000_000)  # a full-scale command stamped 1 s ago: stale
+        malformed = JointState(name=["wheel"], effort=[1.0])
+        malformed.header.stamp = topics.time_msg(time.time_ns())
+        pub.publish(malformed)
+        wait_until(lambda: _diag_int(p, "plant_node", "refused_stale") >= 1
+                   and _diag_int(p, "plant_node", "refused_nonfinite") >= 2
+                   and _diag_int(p, "plant_node", "refused_malformed") >= 1, 5, what="refusals counted")
+        d = p.diag("plant_node")
+        assert d["commands_applied"] == "0" and float(d["applied_voltage_v"]) == 0.0
+        assert d["state_held"] == "true"  # never released: no valid command came
+        assert p.diag_messages["plant_node"].startswith(("OK", "waiting", "4 command"))
+        # Still sampling, the state finite and held at initial_state.
+        n = len(p.records[topics.JOINT_STATES])
+        wait_until(lambda: len(p.records[topics.JOINT_STATES]) > n + 200, 5, what="samples after the refusals")
+        last = p.records[topics.TRUE_STATE][-1][1]
+        assert all(math.isfinite(v) for v in last) and last == (0.0, 0.02, 0.0, 0.0)
+
+        # A valid command is applied (the pendulum released); 50 ms later the watchdog zeroes it.
+        send(1.0, time.time_ns())
+        wait_until(lambda: _diag_int(p, "plant_node", "watchdog_trips") >= 1, 5, what="watchdog trip")
+        d = p.diag("plant_node")
+        assert d["commands_applied"] == "1" and float(d["applied_voltage_v"]) == 0.0
+        assert d["state_held"] == "false" and float(d["watchdog_trip_after_ms"]) == pytest.approx(50.0)
+
+        # Services: a kick changes the state, reset brings back the (held) initial state.
+        res = p.trigger("/plant_node/kick_pendulum")
+        assert res.success and "0.2 rad/s" in res.message
+        res = p.trigger("/plant_node/reset")
+        assert res.success
+        t_reset = time.time_ns()
+        wait_until(lambda: p.records[topics.TRUE_STATE][-1][0] > t_reset + 20_000_000, 5, what="samples after reset")
+        assert p.records[topics.TRUE_STATE][-1][1] == (0.0, 0.02, 0.0, 0.0)
+        res = p.trigger("/plant_node/push_cart")
+        assert res.success and "N*s" in res.message
+    log = g.log("plant_node")
+    assert "refused command: non-finite voltage nan" in log
+    assert re.search(r"refused command: stamp 10\d\d\.\d ms old \(> command_timeout_s 0.05\)", log), log
+    text = summary(log, "plant_node")
+    assert "refused commands: 2 non-finite, 1 malformed, 1 stale" in text, text
+
+
+def test_observer_steps_like_the_core_observer(tmp_path):
+    """Measurements and commands from the test; the estimates equal DiscreteObserver's,
+    including a missing sample (predicted through) and an out-of-order one (dropped)."""
+    from cartpole_ros.controller import clamp
+    from cartpole_ros.observer import DiscreteObserver
+    from sensor_msgs.msg import JointState
+
+    common = SHIPPED["/**"]["ros__parameters"]
+    Ad = np.array(common["Ad"]).reshape(4, 4)
+    Bd = np.array(common["Bd"]).reshape(4, 1)
+    M = np.linalg.solve(Ad, np.array(SHIPPED["observer_node"]["ros__parameters"]["L"]).reshape(4, 2))
+    ref = DiscreteObserver(Ad, Bd, M)
+    vlim = common["rig"]["voltage_limit"]
+    Ts = 2_000_000
+    with graph(tmp_path) as g, probe(g.domain, record=(topics.STATE_ESTIMATE,)) as p:
+        g.start("observer_node")
+        meas = p.publisher(JointState, topics.JOINT_STATES)
+        cmd = p.publisher(JointState, topics.VOLTAGE_CMD)
+        wait_until(lambda: p.matched(topics.STATE_ESTIMATE) and meas.get_subscription_count() >= 1
+                   and cmd.get_subscription_count() >= 1, 20, what="observer matched")
+        t0 = time.time_ns()
+        expected = []
+        ks = [0, 1, 2, 3, 5, 6, 7]  # sample 4 missing
+        volts = {0: 1.0, 1: -2.0, 2: 30.0, 3: 0.5, 5: -1.0, 6: 0.25, 7: 0.0}  # 30 V is clamped to 12 V
+        rng = np.random.default_rng(1)
+        for k in ks:
+            y = (float(rng.normal(0, 0.01)), float(rng.normal(0.02, 0.01)))
+            stamp = t0 + k * Ts
+            if expected:
+                gap = k - ks[ks.index(k) - 1]
+                for _ in range(gap - 1):
+                    ref.skip(clamp(volts[ks[ks.index(k) - 1]], vlim))
+            xhat = ref.update(*y)
+            expected.append((stamp, tuple(xhat)))
+            meas.publish(topics.write_measurement(topics.make_joint_states(), stamp, *y))
+            wait_until(lambda: len(p.records[topics.STATE_ESTIMATE]) == len(expected), 5, what=f"estimate {k}")
+            u = volts[k]
+            ref.predict(clamp(u, vlim))
+            cmd.publish(topics.write_voltage(topics.make_voltage_cmd(), stamp, u))
+            time.sleep(0.02)  # the command is there before the next measurement
+            if k == 3:  # an out-of-order sample: dropped, no estimate
+                meas.publish(topics.write_measurement(topics.make_joint_states(), t0 + 2 * Ts, 9.0, 9.0))
+        got = list(p.records[topics.STATE_ESTIMATE])
+        assert [s for s, _ in got] == [s for s, _ in expected]
+        dev = max(max(abs(a - b) for a, b in zip(v, e)) for (_, v), (_, e) in zip(got, expected))
+        assert dev == 0.0, dev
+        wait_until(lambda: p.diag("observer_node").get("samples") == str(len(ks)), 5, what="observer diagnostics")
+        d = p.diag("observer_node")
+        assert d["skipped_samples"] == "1" and d["out_of_order_dropped"] == "1"
+        res = p.trigger("/observer_node/reset")
+        assert res.success and "re-initialised" in res.message
+
+
+def test_controller_fault_latch_and_reset(tmp_path):
+    """|theta_hat| beyond theta_trip_rad, then a stale estimate: 0 V, latched until ~/reset.
+
+    estimate_timeout_s is 5 s here so that a loaded machine cannot trip it by accident."""
+    from sensor_msgs.msg import JointState
+
+    with graph(tmp_path) as g, probe(g.domain, record=(topics.VOLTAGE_CMD,)) as p:
+        g.start("controller_node", "-p", "estimate_timeout_s:=5.0")
+        est = p.publisher(JointState, topics.STATE_ESTIMATE)
+        wait_until(lambda: p.matched(topics.VOLTAGE_CMD) and est.get_subscription_count() >= 1, 20,
+                   what="controller matched")
+
+        def send(theta):
+            """Publish a fresh estimate until it is answered (a loaded machine may delay the
+            first ones past estimate_timeout_s: start-up backlog, dropped unanswered)."""
+            for _ in range(25):
+                stamp = time.time_ns()
+                est.publish(topics.write_state(topics.make_state_estimate(), stamp, (0.0, theta, 0.0, 0.0)))
+                try:
+                    wait_until(lambda: any(s == stamp for s, _ in p.records[topics.VOLTAGE_CMD]), 0.2)
+                except AssertionError:
+                    continue
+                return next(v for s, v in p.records[topics.VOLTAGE_CMD] if s == stamp)[0]
+            raise AssertionError("no command answered the estimate")
+
+        K = SHIPPED["controller_node"]["ros__parameters"]["K"]
+        assert send(0.01) == pytest.approx(-K[1] * 0.01, abs=1e-12)
+        assert send(0.5) == 0.0  # trip
+        assert send(0.01) == 0.0  # latched
+        wait_until(lambda: p.diag_messages.get("controller_node", "").startswith("fault latched"), 5,
+                   what="fault on /diagnostics")
+        res = p.trigger("/controller_node/reset")
+        assert res.success and "fault cleared" in res.message and "theta_trip_rad" in res.message
+        assert send(0.01) == pytest.approx(-K[1] * 0.01, abs=1e-12)
+        # A stale estimate once running: with estimate_timeout_s 0.1 s, one stamped 0.5 s ago
+        # (but newer than the last answered one) latches a fault.
+        assert p.set_parameters("controller_node", estimate_timeout_s=0.1)[0].successful
+        last = p.records[topics.VOLTAGE_CMD][-1][0]
+        wait_until(lambda: time.time_ns() - 500_000_000 > last, 5, what="time to pass")
+        stale = time.time_ns() - 500_000_000
+        est.publish(topics.write_state(topics.make_state_estimate(), stale, (0.0, 0.01, 0.0, 0.0)))
+        wait_until(lambda: any(s == stale for s, _ in p.records[topics.VOLTAGE_CMD]), 5, what="answer to stale")
+        assert next(v for s, v in p.records[topics.VOLTAGE_CMD] if s == stale)[0] == 0.0
+        res = p.trigger("/controller_node/reset")
+        assert "stale estimate" in res.message
+    log = g.log("controller_node")
+    assert "FAULT latched: |theta_hat| = 0.5000 rad > theta_trip_rad 0.35" in log
+    assert re.search(r"FAULT latched: stale estimate: stamp 5\d\d\.\d ms old \(> estimate_timeout_s 0.1\)", log), log
