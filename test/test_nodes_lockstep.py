@@ -51,7 +51,7 @@ def _deep(*topic_names, depth):
 def run_lockstep(tmp_path, duration: float = DURATION_S) -> dict:
     n = int(round(duration * 500)) + 1
     deep = n + 100
-    with graph(tmp_path) as g, probe(g.domain, record=RECORDED, depth=deep) as p:
+    with graph(tmp_path) as g, probe(g.domain, record=RECORDED, depth=deep, raw=True) as p:
         g.start("plant_node", "-p", "lockstep:=true", "-p", f"duration_s:={duration}", "-p", "paused:=true",
                 *_deep(topics.JOINT_STATES, topics.TRUE_STATE, depth=deep))
         for name, topic in (("observer_node", topics.STATE_ESTIMATE), ("controller_node", topics.VOLTAGE_CMD)):
@@ -76,7 +76,8 @@ def run_lockstep(tmp_path, duration: float = DURATION_S) -> dict:
             raise AssertionError(f"{exc}; got {counts}\n{logs}") from None
         wall = time.monotonic() - t0
         time.sleep(0.2)  # nothing beyond duration_s may come
-        records = {t: _dedupe(list(p.records[t])) for t in RECORDED}
+        raw = {t: list(p.records[t]) for t in RECORDED}
+        records = {t: _dedupe(p.decoded(t)) for t in RECORDED}
         for proc in g.started:
             assert proc.poll() is None, f"a node died: {proc.args}"
     plant_log = g.log("plant_node")
@@ -85,7 +86,7 @@ def run_lockstep(tmp_path, duration: float = DURATION_S) -> dict:
         assert len(records[t]) == n, (t, len(records[t]))
     print(f"\nlockstep: {n} samples ({duration:g} simulated s) in {wall:.2f} s wall = "
           f"{duration / wall:.2f}x real time")
-    return {"records": records, "wall": wall, "log": plant_log}
+    return {"records": records, "raw": raw, "wall": wall, "log": plant_log}
 
 
 def shipped_design():
@@ -142,3 +143,6 @@ def test_two_lockstep_runs_identical(first_run, tmp_path):
     for t in RECORDED:
         a, b = first_run["records"][t], second["records"][t]
         assert a == b, f"{t}: the two lockstep runs differ"
+        # Byte for byte, the serialized messages (header, names, every field) are the same.
+        dedup = lambda msgs: list(dict.fromkeys(bytes(m) for m in msgs))  # noqa: E731 - a re-send repeats
+        assert dedup(first_run["raw"][t]) == dedup(second["raw"][t]), f"{t}: serialized messages differ"

@@ -71,7 +71,8 @@ def graph(tmp_path: Path):
 class Probe:
     """Test-side rclpy node: records /cartpole topics, diagnostics; publishes; sets parameters."""
 
-    def __init__(self, domain: int, record=(), depth: int = 100, name: str = "test_probe"):
+    def __init__(self, domain: int, record=(), depth: int = 100, name: str = "test_probe", raw: bool = False,
+                 executor: str = "single"):
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
@@ -91,14 +92,21 @@ class Probe:
                          history=HistoryPolicy.KEEP_LAST, depth=depth)
         from sensor_msgs.msg import JointState
 
+        self.raw = raw  # record serialized bytes (cheap in the callback; see decoded())
         self.subs = {}
         for t in record:
-            self.subs[t] = self.node.create_subscription(JointState, t, self._recorder(t), qos)
+            cb = self.records[t].append if raw else self._recorder(t)
+            self.subs[t] = self.node.create_subscription(JointState, t, cb, qos, raw=raw)
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, 50)
         self._pubs = {}
-        self.executor = SingleThreadedExecutor(context=self.ctx)
+        if executor == "events":  # cheaper dispatch; always spun with a timeout (see _spin)
+            from rclpy.experimental import EventsExecutor
+
+            self.executor = EventsExecutor(context=self.ctx)
+        else:
+            self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -120,6 +128,22 @@ class Probe:
             def cb(m):
                 recs.append((topics.stamp_ns(m), tuple(m.position) + tuple(m.velocity)))
         return cb
+
+    def decoded(self, topic: str) -> list:
+        """(stamp, values) records of a raw-recorded topic (values as the non-raw recorder makes them)."""
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import JointState
+
+        out = []
+        for data in list(self.records[topic]):
+            m = deserialize_message(data, JointState)
+            if topic == topics.VOLTAGE_CMD:
+                out.append((topics.stamp_ns(m), tuple(m.effort)))
+            elif topic == topics.JOINT_STATES:
+                out.append((topics.stamp_ns(m), tuple(m.position)))
+            else:
+                out.append((topics.stamp_ns(m), tuple(m.position) + tuple(m.velocity)))
+        return out
 
     def _on_diag(self, msg):
         for st in msg.status:

@@ -382,6 +382,7 @@ class PlantNode(NodeMixin, Node):
         if self._duration_ns and t_ns > self._duration_ns:
             self._done = True
             self._ls_awaiting = False
+            self._supervisor.cancel()
             self.get_logger().info(f"lockstep: duration_s reached: {self.samples} samples, t = "
                                    f"{(t_ns - self.period_ns) / 1e9:.4f} s; sampling stopped")
             return
