@@ -13,7 +13,7 @@ VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.stamp
 PYTEST_ARGS ?=
 # The main job run by `make demo`; switch to e.g. `$(VENV)/bin/cartpole launch ...` later.
-DEMO_CMD ?= $(VENV)/bin/cartpole design
+DEMO_CMD ?= $(VENV)/bin/cartpole launch --duration 12 --reference-step 0.5@3 --summary
 
 MIN_PY := 3.11
 PYCHECK := import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)

@@ -9,8 +9,10 @@ output prefixed with the node's name (``[plant_node] ...``) by one reader thread
 per node.  The launcher's own lines are prefixed ``[launch]``.
 
 Lifetime
-  * ``--duration S`` elapsed (wall seconds; simulated seconds from ``/clock`` in
-    lockstep mode) -> the nodes are stopped, exit status 0;
+  * ``--duration S`` elapsed -> the nodes are stopped, exit status 0.  S counts
+    wall seconds from the start; simulated seconds (``/clock``) in lockstep; and,
+    when the launcher watches the graph (reference steps, summary), seconds since
+    the loop closed -- the same clock as the steps;
   * SIGINT / SIGTERM to the launcher -> forwarded (as SIGINT) to every node's
     process group; the launcher waits ``grace`` seconds for a clean exit, then
     SIGTERM, then SIGKILL; exit status 0 when every node exited cleanly;
@@ -24,6 +26,9 @@ environment already sets it.
 Reference steps (``--reference-step 0.5@3``) and the run summary are the job of
 :class:`GraphClient`, a small rclpy node inside the launcher process; it is only
 created when it is needed, so ``cartpole launch`` without steps imports no rclpy.
+With it, in real time, the nodes start in a gated order (plant and controller;
+once the client receives samples and sees the command publisher, the observer)
+so that the client sees the loop close and every command.
 
 Python API: :class:`Launcher` (start / wait / stop, context manager) and
 :func:`launch` (start, run to the end, return the exit status), used by the
@@ -39,7 +44,7 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, Sequence, TextIO
 
@@ -223,9 +228,10 @@ class Launcher:
     ----------
     params : parameter file (default: the shipped config/gains.yaml); checked first
     nodes : subset of ("plant", "observer", "controller") to start
-    duration : stop after this many seconds (None: until a signal or a node exits);
-        wall seconds, or simulated seconds when ``lockstep`` (read from /clock by the
-        graph client)
+    duration : stop after this many seconds (None: until a signal or a node exits):
+        simulated seconds in lockstep (/clock); with a graph client (reference steps,
+        monitor) seconds of graph time t, counted from the loop closing; otherwise
+        wall seconds from the start (see :meth:`elapsed`)
     lockstep : pass ``lockstep:=true`` (and ``use_sim_time:=true`` to the observer
         and controller) for deterministic simulated-time runs
     node_params : {"plant": {"initial_state": [0, 0.02, 0, 0]}, ...} extra ``-p`` overrides
@@ -238,6 +244,8 @@ class Launcher:
     commands : {"plant": [argv...]} replaces a node's command (stand-ins in tests)
     extra : ExtraProcess list started before the nodes (the recorder hook)
     monitor : create the graph client even without steps (to collect a summary)
+    loop_timeout : with a graph client, fail when the loop has not closed after this
+        many wall seconds
     """
 
     def __init__(
@@ -256,6 +264,7 @@ class Launcher:
         extra: Sequence[ExtraProcess] = (),
         monitor: bool = False,
         python: str = sys.executable,
+        loop_timeout: float = 60.0,
     ):
         self.nodes = parse_nodes(nodes)
         self.commands = {k[: -len("_node")] if k.endswith("_node") else k: list(v) for k, v in (commands or {}).items()}
@@ -285,6 +294,7 @@ class Launcher:
         self.grace = float(grace)
         self.extra = list(extra)
         self.python = python
+        self.loop_timeout = float(loop_timeout)  # with a graph client: the loop must close by then
         self.children: list[Child] = []
         self.client = None  # GraphClient, when steps / monitor / lockstep duration need one
         self._want_client = bool(self.reference_steps) or monitor or (self.lockstep and duration is not None)
@@ -303,9 +313,9 @@ class Launcher:
         argv = [self.python, "-m", NODE_MODULE.format(short), "--ros-args", "--params-file", str(self.params)]
         overrides: dict[str, object] = {}
         if self.lockstep:
-            overrides["lockstep"] = True
-            if short != "plant":
-                overrides["use_sim_time"] = True
+            overrides["lockstep"] = True  # the observer and controller then take /clock (use_sim_time)
+            if short == "plant" and self.duration is not None:
+                overrides["duration_s"] = float(self.duration)  # sampling stops exactly there
         overrides.update(self.node_params.get(short, {}))
         for key, value in overrides.items():
             argv += ["-p", f"{key}:={format_param(value)}"]
@@ -370,15 +380,56 @@ class Launcher:
                 if extra.ready_file:
                     self._wait_ready(extra)
             if self._want_client:
-                self.client = GraphClient(self.env, self.reference_steps, log=self.log, lockstep=self.lockstep)
+                self.client = GraphClient(self.env, self.reference_steps, log=self.log, lockstep=self.lockstep,
+                                          reference=self._initial_reference())
                 self.client.start()
-            for short in self.nodes:
-                self._spawn(node_name(short), self.node_argv(short), True)
+            if self._gated():
+                # plant + controller -> (client receives samples and sees the controller's
+                # voltage_cmd publisher) -> observer: the plant holds its initial state
+                # until the first command, which needs an estimate, so the client sees
+                # the loop close (t = 0) and every command, however slow discovery is.
+                self._spawn("plant_node", self.node_argv("plant"), True)
+                self._spawn("controller_node", self.node_argv("controller"), True)
+                self._wait_for(lambda c: (c.counts["true_state"] or c.counts["joint_states"]) and c.command_publishers,
+                               "sample from the plant or no voltage_cmd publisher")
+                self._spawn("observer_node", self.node_argv("observer"), True)
+            else:
+                for short in self.nodes:
+                    self._spawn(node_name(short), self.node_argv(short), True)
         except BaseException:
             self.stop()
             raise
         self._started_at = time.monotonic()
         return self
+
+    def _gated(self) -> bool:
+        """Real time with a graph client and the whole graph here: start in a gated order."""
+        return (self.client is not None and not self.lockstep and set(self.nodes) == set(NODES)
+                and not self.commands)
+
+    def _wait_for(self, predicate, what: str, timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not predicate(self.client):
+            if self.poll() is not None or self._stop_requested is not None or self.client.error:
+                return  # wait() reports it
+            if time.monotonic() > deadline:
+                self.log(f"no {what} after {timeout:g} s: going on")
+                return
+            time.sleep(0.02)
+
+    def _initial_reference(self) -> float:
+        """The controller's ``reference`` parameter (override, else the params file, else 0)."""
+        value = self.node_params.get("controller", {}).get("reference")
+        if value is None and self.params is not None:
+            try:
+                doc = yaml.safe_load(Path(self.params).read_text()) or {}
+                value = doc.get("controller_node", {}).get("ros__parameters", {}).get("reference")
+            except (OSError, yaml.YAMLError, AttributeError):
+                value = None
+        try:
+            return float(value) if value is not None else 0.0
+        except (TypeError, ValueError):
+            return 0.0
 
     def _wait_ready(self, extra: ExtraProcess) -> None:
         deadline = time.monotonic() + extra.ready_timeout
@@ -398,9 +449,19 @@ class Launcher:
             self._stop_requested = reason
 
     def elapsed(self) -> float:
-        """Seconds the run has lasted: simulated (lockstep, from /clock) or wall."""
-        if self.lockstep and self.client is not None:
-            return self.client.sim_elapsed()
+        """How long the run has lasted, s, in the time ``duration`` counts.
+
+        * lockstep: simulated time (from /clock);
+        * real time with a graph client (reference steps, summary): graph time t,
+          i.e. wall seconds since the loop closed (the same t as the steps);
+        * otherwise: wall seconds since the nodes were started.
+        """
+        if self.client is not None:
+            if self.lockstep:
+                return self.client.sim_elapsed()
+            if self.client.t0 is None:
+                return 0.0
+            return time.time() - self.client.t0
         return 0.0 if self._started_at is None else time.monotonic() - self._started_at
 
     def poll(self) -> Child | None:
@@ -430,8 +491,14 @@ class Launcher:
                 if self._stop_requested is not None:
                     self.log(f"{self._stop_requested}: stopping the nodes")
                     break
-                if self.duration is not None and self.elapsed() >= self.duration:
+                if self.duration is not None and self.elapsed() >= self.duration - 1e-6:
                     self.log(f"duration {self.duration:g} s reached: stopping the nodes")
+                    break
+                if (self.client is not None and self.client.t0 is None and self._started_at is not None
+                        and time.monotonic() - self._started_at > self.loop_timeout):
+                    self.failed = f"the loop did not close within {self.loop_timeout:g} s (no command seen)"
+                    self.log(f"{self.failed}: stopping the nodes")
+                    status = 1
                     break
                 if self.client is not None and self.client.error:
                     self.failed = self.client.error
@@ -573,47 +640,48 @@ def _cpus(cpus: set[int] | None) -> str:
 # ---------------------------------------------------------------------------
 # The graph client: reference steps, sim-time duration, the run summary
 # ---------------------------------------------------------------------------
-@dataclass
-class _Series:
-    t: list = field(default_factory=list)
-    a: list = field(default_factory=list)
-    b: list = field(default_factory=list)
-
-
 class GraphClient:
     """A small rclpy node in the launcher process (its own context, own thread).
 
-    * time base: ``t = stamp - stamp of the first /cartpole/joint_states sample seen``
-      (in lockstep mode the stamps are simulated time);
+    * time base ``t = stamp - t0``: in lockstep the stamps are simulated time from 0
+      (t0 = 0); in real time t0 is when the loop closed -- the plant holds its
+      initial state until the first command, so t0 is the stamp of the last held
+      sample seen on /cartpole/true_state (or, if the client joined after that, the
+      stamp of the first command it saw);
     * publishes each ReferenceStep on /cartpole/reference once its time has come
       (after the controller's subscription is matched, never into the void);
-    * records θ and x from /cartpole/true_state (joint_states when there is no
-      simulator), u from /cartpole/voltage_cmd and the loop latency
-      (receive time - stamp of the sample the command answers; real-time runs only).
+    * records x and θ from /cartpole/true_state (joint_states when there is no
+      simulator), u from /cartpole/voltage_cmd and the loop latency (receive time -
+      stamp of the sample the command answers; real time only, in the launcher
+      process, so it includes one more hop than the plant's own figure).
     """
 
     def __init__(self, env: Mapping[str, str], steps: Sequence[ReferenceStep] = (), log=print,
-                 lockstep: bool = False, node_name_: str = "cartpole_launcher"):
+                 lockstep: bool = False, reference: float = 0.0, node_name_: str = "cartpole_launcher"):
         self.env = env
         self.steps = sorted(steps, key=lambda s: s.at)
         self.log = log
         self.lockstep = lockstep
         self.name = node_name_
         self.error: str | None = None
-        self._lock = threading.Lock()
         self._stop = threading.Event()
         self._ready = threading.Event()
         self._thread: threading.Thread | None = None
-        self.t0: float | None = None
-        self.last_t: float = 0.0
+        self.t0: float | None = 0.0 if lockstep else None
+        self.t0_source = "simulated time" if lockstep else None
+        self._held: tuple | None = None  # first true state seen and its last stamp, while unchanged
+        self._held_stamp: float | None = None
+        self._held_n = 0
+        self.last_stamp: float | None = None
         self.clock_t: float | None = None
-        self.clock_t0: float | None = None
         self.published: list[tuple[float, float]] = []  # (t, value) actually sent
-        self.reference = 0.0
-        self.true = _Series()  # t, x, theta
-        self.meas = _Series()
-        self.cmd = _Series()  # t, u, latency
-        self.counts = {"joint_states": 0, "voltage_cmd": 0, "true_state": 0, "clock": 0}
+        self.reference = float(reference)
+        # raw series: (stamp s, a, b)
+        self.true: list[tuple[float, float, float]] = []  # x, theta
+        self.meas: list[tuple[float, float, float]] = []
+        self.cmd: list[tuple[float, float, float]] = []  # u, receive time - stamp
+        self.counts = {"joint_states": 0, "voltage_cmd": 0, "true_state": 0, "reference": 0, "clock": 0}
+        self.command_publishers = 0  # voltage_cmd publishers this client has discovered
 
     # -- lifecycle -----------------------------------------------------------
     def start(self, timeout: float = 30.0) -> None:
@@ -643,7 +711,7 @@ class GraphClient:
         domain = self.env.get("ROS_DOMAIN_ID", "").strip()
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, DurabilityPolicy
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
@@ -659,17 +727,29 @@ class GraphClient:
                              durability=DurabilityPolicy.VOLATILE)
             self._ref_pub = node.create_publisher(Float64, TOPIC_REFERENCE, qos)
             self._Float64 = Float64
-            node.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_meas, qos)
+            # joint_states only until true_state shows up (a simulator): half the messages
+            meas_sub = node.create_subscription(JointState, TOPIC_JOINT_STATES, self._on_meas, qos)
             node.create_subscription(JointState, TOPIC_TRUE_STATE, self._on_true, qos)
             node.create_subscription(JointState, TOPIC_VOLTAGE, self._on_cmd, qos)
+            node.create_subscription(Float64, TOPIC_REFERENCE, self._on_ref, qos)
             if self.lockstep:
                 node.create_subscription(Clock, "/clock", self._on_clock, qos)
-            executor = SingleThreadedExecutor(context=ctx)
+            try:  # ~3x cheaper per message than SingleThreadedExecutor; always with a timeout
+                from rclpy.experimental import EventsExecutor
+
+                executor = EventsExecutor(context=ctx)
+            except ImportError:  # pragma: no cover - older rclpy
+                executor = SingleThreadedExecutor(context=ctx)
             executor.add_node(node)
             self._ready.set()
             while not self._stop.is_set():
                 executor.spin_once(timeout_sec=0.05)
                 self._maybe_publish()
+                if not self.command_publishers:
+                    self.command_publishers = node.count_publishers(TOPIC_VOLTAGE)
+                if meas_sub is not None and self.true:
+                    node.destroy_subscription(meas_sub)
+                    meas_sub = None
         finally:
             if node is not None:
                 node.destroy_node()
@@ -680,81 +760,102 @@ class GraphClient:
     def _stamp(msg) -> float:
         return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
-    def _time(self, stamp: float) -> float:
-        if self.t0 is None:
-            self.t0 = stamp
-        t = stamp - self.t0
-        if t > self.last_t:
-            self.last_t = t
-        return t
+    def _seen(self, stamp: float) -> None:
+        if self.last_stamp is None or stamp > self.last_stamp:
+            self.last_stamp = stamp
 
     def _on_meas(self, msg) -> None:
         self.counts["joint_states"] += 1
-        t = self._time(self._stamp(msg))
-        if self.counts["true_state"] == 0 and len(msg.position) >= 2:
-            self.meas.t.append(t)
-            self.meas.a.append(msg.position[0])
-            self.meas.b.append(msg.position[1])
+        stamp = self._stamp(msg)
+        self._seen(stamp)
+        if len(msg.position) >= 2:
+            self.meas.append((stamp, msg.position[0], msg.position[1]))
 
     def _on_true(self, msg) -> None:
         self.counts["true_state"] += 1
-        if len(msg.position) >= 2:
-            t = self._time(self._stamp(msg))
-            self.true.t.append(t)
-            self.true.a.append(msg.position[0])
-            self.true.b.append(msg.position[1])
+        stamp = self._stamp(msg)
+        self._seen(stamp)
+        if len(msg.position) < 2:
+            return
+        self.true.append((stamp, msg.position[0], msg.position[1]))
+        if self.t0 is None or self.t0_source == "first command seen":
+            state = (*msg.position, *msg.velocity)
+            if self._held is None:
+                self._held = state
+            if state == self._held:
+                self._held_stamp = stamp
+                self._held_n += 1
+            elif self._held_n >= 2:  # it was held and has just been released
+                self.t0 = self._held_stamp
+                self.t0_source = "release of the held initial state"
+                self._held_n = 0
+            else:
+                self._held_n = -1  # never seen held: keep the fallback
 
     def _on_cmd(self, msg) -> None:
         now = time.time()
         self.counts["voltage_cmd"] += 1
         stamp = self._stamp(msg)
         if msg.effort:
-            self.cmd.t.append(self._time(stamp))
-            self.cmd.a.append(msg.effort[0])
-            self.cmd.b.append(now - stamp)
+            self.cmd.append((stamp, msg.effort[0], now - stamp))
+        if self.t0 is None:
+            self.t0 = stamp
+            self.t0_source = "first command seen"
+
+    def _on_ref(self, msg) -> None:
+        # Whoever publishes it (this client or another program): the controller follows it.
+        self.counts["reference"] += 1
+        self.reference = float(msg.data)
 
     def _on_clock(self, msg) -> None:
         self.counts["clock"] += 1
-        t = msg.clock.sec + 1e-9 * msg.clock.nanosec
-        if self.clock_t0 is None:
-            self.clock_t0 = t
-        self.clock_t = t
+        self.clock_t = msg.clock.sec + 1e-9 * msg.clock.nanosec
+
+    def now(self) -> float | None:
+        """The graph's time t of the newest sample seen (None before the loop closed)."""
+        if self.t0 is None or self.last_stamp is None:
+            return None
+        return self.last_stamp - self.t0
 
     def _maybe_publish(self) -> None:
-        while self.steps and self.t0 is not None and self.last_t >= self.steps[0].at:
+        t = self.now()
+        while self.steps and t is not None and t >= self.steps[0].at:
             if self._ref_pub.get_subscription_count() == 0:
                 return  # nobody listens yet: keep it until the controller is matched
             step = self.steps.pop(0)
             self._ref_pub.publish(self._Float64(data=float(step.value)))
-            self.reference = step.value
-            self.published.append((self.last_t, step.value))
-            self.log(f"t = {self.last_t:.3f} s: published reference {step.value:g} m on {TOPIC_REFERENCE}")
+            self.published.append((t, step.value))
+            self.log(f"t = {t:.3f} s: published reference {step.value:g} m on {TOPIC_REFERENCE}")
 
     # -- results -------------------------------------------------------------
     def sim_elapsed(self) -> float:
-        """Simulated seconds since the first sample (lockstep)."""
-        if self.clock_t is not None and self.clock_t0 is not None:
-            return self.clock_t - self.clock_t0
-        return self.last_t
+        """Simulated seconds (lockstep: /clock starts at 0 with the first sample)."""
+        if self.clock_t is not None:
+            return self.clock_t
+        return self.now() or 0.0
 
     def summary(self) -> dict:
-        """Final error, max |θ|, max |u|, loop latency median / p99 (ms)."""
+        """Final error, max |θ|, max |u|, loop latency median / p99 (ms), over t >= 0."""
         import numpy as np
 
-        src = self.true if self.true.t else self.meas
-        out: dict = {"samples": dict(self.counts), "source": "true_state" if self.true.t else "joint_states"}
-        if src.t:
-            x = np.asarray(src.a)
-            th = np.asarray(src.b)
-            out["duration_s"] = float(src.t[-1])
+        t0 = self.t0 if self.t0 is not None else math.inf
+        src_name = "true_state" if self.true else "joint_states"
+        src = np.array(self.true or self.meas, dtype=float).reshape(-1, 3)
+        src = src[src[:, 0] >= t0 - 1e-9]
+        cmd = np.array(self.cmd, dtype=float).reshape(-1, 3)
+        cmd = cmd[cmd[:, 0] >= t0 - 1e-9]
+        out: dict = {"samples": dict(self.counts), "source": src_name, "time_zero": self.t0_source}
+        if src.size:
+            x, th = src[:, 1], src[:, 2]
+            out["duration_s"] = float(src[-1, 0] - t0)
             out["final_x_m"] = float(x[-1])
             out["reference_m"] = float(self.reference)
             out["final_error_m"] = float(abs(x[-1] - self.reference))
             out["max_abs_theta_rad"] = float(np.max(np.abs(th)))
-        if self.cmd.t:
-            out["max_abs_u_v"] = float(np.max(np.abs(self.cmd.a)))
-            lat = np.asarray(self.cmd.b) * 1e3
-            if not self.lockstep and lat.size:
+        if cmd.size:
+            out["max_abs_u_v"] = float(np.max(np.abs(cmd[:, 1])))
+            if not self.lockstep:
+                lat = cmd[:, 2] * 1e3
                 out["latency_ms"] = {
                     "median": float(np.median(lat)),
                     "p99": float(np.percentile(lat, 99)),

@@ -194,14 +194,15 @@ def test_discovery_range_default_and_user_value_and_cpu_affinity(standin):
 
 
 def test_node_command_line(tmp_path):
-    launcher = Launcher(lockstep=True, node_params={"plant": {"initial_state": [0.0, 0.05, 0.0, 0.0], "noise_seed": 3}})
+    launcher = Launcher(lockstep=True, duration=5, node_params={"plant": {"initial_state": [0.0, 0.05, 0.0, 0.0], "noise_seed": 3}})
     params = str(default_params_path().resolve())
     plant = launcher.node_argv("plant")
     assert plant[:6] == [sys.executable, "-m", "cartpole_ros.nodes.plant_node", "--ros-args", "--params-file", params]
-    assert plant[6:] == ["-p", "lockstep:=true", "-p", "initial_state:=[0.0,0.05,0.0,0.0]", "-p", "noise_seed:=3"]
+    assert plant[6:] == ["-p", "lockstep:=true", "-p", "duration_s:=5.0",
+                         "-p", "initial_state:=[0.0,0.05,0.0,0.0]", "-p", "noise_seed:=3"]
     ctl = launcher.node_argv("controller")
     assert ctl[2] == "cartpole_ros.nodes.controller_node"
-    assert ctl[6:] == ["-p", "lockstep:=true", "-p", "use_sim_time:=true"]
+    assert ctl[6:] == ["-p", "lockstep:=true"]
     assert Launcher().node_argv("observer")[6:] == []
 
 

@@ -8,13 +8,16 @@ import sys
 
 from cartpole_ros.launcher import NODES, Launcher, format_summary, parse_reference_step
 
+THETA_TRIP_RAD = 0.35  # the controller's default theta_trip_rad: beyond it the loop has given up
+
 
 def add_launch_arguments(p: argparse.ArgumentParser, duration_default: float | None = None) -> None:
     """The options shared by ``cartpole launch`` and ``cartpole demo``."""
     p.add_argument("--params", metavar="FILE",
                    help="ROS 2 parameter file for the nodes (default: config/gains.yaml of the package)")
     p.add_argument("--duration", metavar="S", type=float, default=duration_default,
-                   help="stop the nodes after S seconds and exit 0 (simulated seconds with --lockstep)"
+                   help="stop the nodes after S seconds and exit 0: wall seconds from the start; simulated "
+                   "seconds with --lockstep; seconds since the loop closed with --reference-step/--summary"
                    + (" (default %(default)s)" if duration_default is not None else "; default: run until Ctrl-C"))
     p.add_argument("--nodes", metavar="LIST", default=",".join(NODES),
                    help="comma-separated subset of plant,observer,controller to start here (default: all), "
@@ -45,7 +48,8 @@ def register(sub) -> None:
     )
     add_launch_arguments(p)
     p.add_argument("--summary", action="store_true",
-                   help="watch the topics and print a summary at the end (final error, max |theta|, max |u|, latency)")
+                   help="watch the topics and print a summary at the end (final error, max |theta|, max |u|, "
+                   "latency); exit 1 if the pendulum was not held up (max |theta| >= 0.35 rad)")
     p.add_argument("--json", action="store_true", help="with --summary: print the summary as one JSON line")
     p.set_defaults(func=run)
 
@@ -93,15 +97,32 @@ def launcher_from_args(args: argparse.Namespace, monitor: bool = False) -> Launc
     )
 
 
+def held_up_verdict(summary: dict, theta_trip: float = THETA_TRIP_RAD) -> str | None:
+    """None when the pendulum was held up; else why not (for the exit status)."""
+    if "max_abs_theta_rad" not in summary:
+        return "no sample of the pendulum was seen"
+    if summary["max_abs_theta_rad"] >= theta_trip:
+        return (f"the pendulum was not held up (max |theta| {summary['max_abs_theta_rad']:.3f} rad >= "
+                f"{theta_trip:g} rad)")
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     launcher = launcher_from_args(args, monitor=args.summary)
     status = launcher.run()
     if args.summary:
         summary = launcher.summary() or {}
+        problem = held_up_verdict(summary)
+        if problem and status == 0:
+            status = 1
         summary["exit_status"] = status
+        if problem:
+            summary["problem"] = problem
         if args.json:
             print(json.dumps(summary))
         else:
             print(format_summary(summary))
+            if problem:
+                print(f"FAILED: {problem}")
     sys.stdout.flush()
     return status

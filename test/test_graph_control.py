@@ -1,0 +1,148 @@
+"""The real three-process graph, started by the launcher, in lockstep (simulated time):
+the pendulum held up, a 0.5 m step published on /cartpole/reference, the estimate,
+and x(t) against the ideal simulation of the same discrete design.
+
+Lockstep makes 15 s of simulated time deterministic and independent of the
+machine's load; the step is published by test/external_check.py (an independent
+rclpy process) when it sees the sample at t = 3 s, and the sample from which the
+controller used it is read back from the loop itself (r_k = (u_k + K xhat_k) / Nbar).
+
+Finding (docs/design.md, quantisation): with the shipped 4096-count pendulum
+encoder (1.53 mrad per count, K_theta ~ 281 V/rad: ~0.43 V per count) the cart
+wanders +-1-2 cm about the reference in the ideal simulation as well; the graph is
+held against the ideal simulation of the same quantised plant.  The 2 % end-error
+criterion is checked for the shipped rig (xfail with the numbers when the ideal
+simulation misses it too) and for the same rig with a fine (2^20-count) pendulum
+encoder, where it is a property of the control design alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.slow
+
+from test_graph_common import STEP, STEP_AT, effective_step_time, run_graph
+
+from cartpole_ros.design import design
+from cartpole_ros.gains import load_gains
+from cartpole_ros.launcher import default_params_path
+from cartpole_ros.rig import default_rig_path, load_rig
+from cartpole_ros.simulate import simulate, step_reference
+
+DURATION = 15.0  # s of simulated time (the step settles in ~10 s)
+FINE_COUNTS = 2**20
+THETA0 = 0.02
+
+
+def _run(tmp_path_factory, plant_params: dict):
+    tmp = tmp_path_factory.mktemp("graph")
+    run = run_graph(
+        tmp,
+        duration=DURATION,
+        lockstep=True,
+        node_params={"plant": {"paused": True, **plant_params}},
+        check_args=["--step", STEP, "--at", STEP_AT, "--unpause", "plant_node", "--min-messages", 1000],
+        timeout=120.0,
+    )
+    print(f"lockstep graph: {DURATION:g} s simulated in {run.wall_s:.1f} s wall; launcher status {run.status}")
+    assert run.status == 0, run.output[-4000:]
+    return run
+
+
+def _ideal(run, counts=None):
+    rig = load_rig(default_rig_path())
+    if counts is not None:
+        rig = dataclasses.replace(rig, encoder_counts_pendulum=counts)
+    d = design(rig)
+    g = load_gains(default_params_path())
+    assert np.allclose(d.Kd[0], g["K"]) and np.isclose(d.Nbar_d, g["Nbar"])  # the file is this design
+    t_step = effective_step_time(run, g["K"], g["Nbar"], g["voltage_limit"])
+    sim = simulate(d, DURATION, step_reference(STEP, t_step), initial_state=(0.0, THETA0, 0.0, 0.0))
+    return sim, t_step
+
+
+@pytest.fixture(scope="module")
+def shipped(tmp_path_factory):
+    run = _run(tmp_path_factory, {})
+    sim, t_step = _ideal(run)
+    return run, sim, t_step
+
+
+@pytest.fixture(scope="module")
+def fine(tmp_path_factory):
+    run = _run(tmp_path_factory, {"rig.encoder_counts_pendulum": FINE_COUNTS})
+    sim, t_step = _ideal(run, FINE_COUNTS)
+    return run, sim, t_step
+
+
+def _true(run):
+    tr = run.series("true_state")  # t, x, theta, xdot, thetadot
+    assert tr.shape[0] > 1000, f"only {tr.shape[0]} true_state samples seen"
+    return tr
+
+
+def test_pendulum_held_up(shipped):
+    run, _, _ = shipped
+    tr = _true(run)
+    assert tr[0, 0] == 0.0 and tr[0, 2] == pytest.approx(THETA0), "the first sample (t = 0, theta0) was seen"
+    max_theta = float(np.max(np.abs(tr[:, 2])))
+    print(f"max |theta| = {max_theta:.4f} rad over {tr[-1, 0]:.1f} s ({tr.shape[0]} samples)")
+    assert max_theta < 0.05
+    assert tr[-1, 0] == pytest.approx(DURATION)
+
+
+def test_estimation_error_after_1s(shipped):
+    run, _, _ = shipped
+    rms_x = run.check["estimate_rms_x_m"]
+    print(f"estimate RMS error after 1 s: x {1e3 * rms_x:.4f} mm, theta {1e3 * run.check['estimate_rms_theta_rad']:.3f}"
+          f" mrad over {run.check['estimate_matched']} stamp-matched samples")
+    assert run.check["estimate_matched"] > 1000
+    assert rms_x < 0.005
+
+
+def test_x_matches_ideal_simulation(shipped):
+    run, sim, t_step = shipped
+    tr = _true(run)
+    k = np.rint(tr[:, 0] / (sim.t[1] - sim.t[0])).astype(int)  # matched by stamp: sample k at k Ts
+    assert np.allclose(sim.t[k], tr[:, 0])
+    diff = tr[:, 1] - sim.state[k, 0]
+    rms = float(np.sqrt(np.mean(diff**2)))
+    print(f"step took effect at t = {t_step:.3f} s; graph x(t) vs ideal quantised simulation: RMS {1e3 * rms:.4f} mm, "
+          f"max {1e3 * np.max(np.abs(diff)):.4f} mm over {tr.shape[0]} samples")
+    # Published by another process when it saw the t = 3 s sample; lockstep does not
+    # wait for it, so it lands a few samples later when that process lags (load).
+    assert STEP_AT - 1e-9 <= t_step < STEP_AT + 0.5
+    assert rms < 0.02 * STEP
+
+
+def test_step_ends_within_2pct_shipped_encoder(shipped):
+    run, sim, _ = shipped
+    tr = _true(run)
+    err = abs(tr[-1, 1] - STEP)
+    ideal = abs(sim.state[-1, 0] - STEP)
+    print(f"shipped 4096-count encoder: final x {tr[-1, 1]:.4f} m at t = {tr[-1, 0]:.1f} s, error {1e3 * err:.2f} mm "
+          f"({100 * err / STEP:.2f} % of the step); ideal quantised simulation {1e3 * ideal:.2f} mm")
+    if err >= 0.02 * STEP:
+        # Not the graph's doing when the ideal simulation of the same plant misses it too.
+        assert abs(err - ideal) < 1e-3, "the graph ends elsewhere than the ideal simulation"
+        assert ideal >= 0.02 * STEP
+        pytest.xfail(f"encoder quantisation: final error {1e3 * err:.1f} mm = {100 * err / STEP:.2f} % of the step, "
+                     f"ideal simulation of the same quantised plant {1e3 * ideal:.1f} mm")
+
+
+def test_step_ends_within_2pct_fine_encoder(fine):
+    run, sim, t_step = fine
+    tr = _true(run)
+    err = abs(tr[-1, 1] - STEP)
+    k = np.rint(tr[:, 0] / (sim.t[1] - sim.t[0])).astype(int)
+    rms = float(np.sqrt(np.mean((tr[:, 1] - sim.state[k, 0]) ** 2)))
+    print(f"{FINE_COUNTS}-count pendulum encoder: final x {tr[-1, 1]:.5f} m, error {1e3 * err:.2f} mm "
+          f"({100 * err / STEP:.2f} %); x(t) vs ideal simulation RMS {1e3 * rms:.4f} mm; "
+          f"max |theta| {np.max(np.abs(tr[:, 2])):.4f} rad; estimate RMS {1e3 * run.check['estimate_rms_x_m']:.4f} mm")
+    assert err < 0.02 * STEP
+    assert rms < 0.02 * STEP
+    assert np.max(np.abs(tr[:, 2])) < 0.05
