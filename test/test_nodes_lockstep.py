@@ -48,15 +48,21 @@ def _deep(*topic_names, depth):
     return out
 
 
-def run_lockstep(tmp_path, duration: float = DURATION_S) -> dict:
+def run_lockstep(tmp_path, duration: float = DURATION_S, container: bool = False) -> dict:
     n = int(round(duration * 500)) + 1
     deep = n + 100
     with graph(tmp_path) as g, probe(g.domain, record=RECORDED, depth=deep, raw=True) as p:
-        g.start("plant_node", "-p", "lockstep:=true", "-p", f"duration_s:={duration}", "-p", "paused:=true",
-                *_deep(topics.JOINT_STATES, topics.TRUE_STATE, depth=deep))
-        for name, topic in (("observer_node", topics.STATE_ESTIMATE), ("controller_node", topics.VOLTAGE_CMD)):
-            g.start(name, "-p", "lockstep:=true", "-p", "use_sim_time:=true",
-                    "-p", f"reference_schedule:=[{STEP_AT_S},{STEP_M}]", *_deep(topic, depth=deep))
+        if container:  # the three nodes in one process (cartpole_ros.nodes.container)
+            g.start("container", "-p", "lockstep:=true", "-p", f"duration_s:={duration}", "-p", "paused:=true",
+                    "-p", f"reference_schedule:=[{STEP_AT_S},{STEP_M}]",
+                    *_deep(topics.JOINT_STATES, topics.TRUE_STATE, topics.STATE_ESTIMATE, topics.VOLTAGE_CMD,
+                           depth=deep))
+        else:
+            g.start("plant_node", "-p", "lockstep:=true", "-p", f"duration_s:={duration}", "-p", "paused:=true",
+                    *_deep(topics.JOINT_STATES, topics.TRUE_STATE, depth=deep))
+            for name, topic in (("observer_node", topics.STATE_ESTIMATE), ("controller_node", topics.VOLTAGE_CMD)):
+                g.start(name, "-p", "lockstep:=true", "-p", "use_sim_time:=true",
+                        "-p", f"reference_schedule:=[{STEP_AT_S},{STEP_M}]", *_deep(topic, depth=deep))
         wait_until(lambda: p.matched(*RECORDED), 20, what="probe subscriptions matched")
         # ...and the writers matched the probe (matching is per side; volatile writers send a
         # late-matched reader nothing): the nodes report their publishers' match counts.
@@ -80,11 +86,11 @@ def run_lockstep(tmp_path, duration: float = DURATION_S) -> dict:
         records = {t: _dedupe(p.decoded(t)) for t in RECORDED}
         for proc in g.started:
             assert proc.poll() is None, f"a node died: {proc.args}"
-    plant_log = g.log("plant_node")
+    plant_log = g.log("container" if container else "plant_node")
     assert "lockstep timeouts: 0" in summary(plant_log, "plant_node"), plant_log[-3000:]
     for t in RECORDED:
         assert len(records[t]) == n, (t, len(records[t]))
-    print(f"\nlockstep: {n} samples ({duration:g} simulated s) in {wall:.2f} s wall = "
+    print(f"\nlockstep{' (one container)' if container else ''}: {n} samples ({duration:g} simulated s) in {wall:.2f} s wall = "
           f"{duration / wall:.2f}x real time")
     return {"records": records, "raw": raw, "wall": wall, "log": plant_log}
 
@@ -146,3 +152,10 @@ def test_two_lockstep_runs_identical(first_run, tmp_path):
         # Byte for byte, the serialized messages (header, names, every field) are the same.
         dedup = lambda msgs: list(dict.fromkeys(bytes(m) for m in msgs))  # noqa: E731 - a re-send repeats
         assert dedup(first_run["raw"][t]) == dedup(second["raw"][t]), f"{t}: serialized messages differ"
+
+
+def test_lockstep_in_one_container_gives_the_same_messages(first_run, tmp_path):
+    """The three nodes composed in one process (faster transport) produce the same run."""
+    composed = run_lockstep(tmp_path, container=True)
+    for t in RECORDED:
+        assert composed["records"][t] == first_run["records"][t], f"{t}: the container run differs"

@@ -522,16 +522,23 @@ class NodeMixin:
 
     # -- spinning -----------------------------------------------------------
     def spin(self) -> None:
-        import rclpy
+        spin_nodes([self])
 
-        executor = make_executor(self.params.get("executor", "events"))
-        executor.add_node(self)
-        try:
-            while rclpy.ok():
-                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
-        finally:
+
+def spin_nodes(nodes) -> None:
+    """Spin ``nodes`` on one executor (the first node's ``executor`` parameter) until shutdown."""
+    import rclpy
+
+    executor = make_executor(nodes[0].params.get("executor", "events"))
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+    finally:
+        for node in nodes:
             try:
-                executor.remove_node(self)
+                executor.remove_node(node)
             except Exception:  # noqa: BLE001 - context already gone after a signal
                 pass
 
@@ -618,10 +625,15 @@ def _stderr_captured():
 
 
 def run(node_factory, node_name: str, args=None) -> int:
-    """``main()`` of a node: 0 on SIGINT/SIGTERM, 2 with one line on a user error."""
+    """``main()`` of a node: 0 on SIGINT/SIGTERM, 2 with one line on a user error.
+
+    ``node_factory`` may also be a list of factories: those nodes then share one
+    process and one executor (see :mod:`cartpole_ros.nodes.container`).
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    factories = list(node_factory) if isinstance(node_factory, (list, tuple)) else [node_factory]
     argv = list(sys.argv if args is None else args)
     problem = precheck_args(argv)
     if problem:
@@ -641,19 +653,22 @@ def run(node_factory, node_name: str, args=None) -> int:
         if captured["text"]:
             sys.stderr.write(captured["text"])
             sys.stderr.flush()
-        node = None
+        nodes = []
         try:
+            for factory in factories:
+                try:
+                    nodes.append(factory())
+                except CartpoleError as exc:
+                    name = getattr(factory, "NODE_NAME", node_name)
+                    print(f"{name}: error: {exc}", file=sys.stderr, flush=True)
+                    return 2
             try:
-                node = node_factory()
-            except CartpoleError as exc:
-                print(f"{node_name}: error: {exc}", file=sys.stderr, flush=True)
-                return 2
-            try:
-                node.spin()
+                spin_nodes(nodes)
             finally:
-                node.print_summary()
+                for node in nodes:
+                    node.print_summary()
         finally:
-            if node is not None:
+            for node in nodes:
                 try:
                     node.destroy_node()
                 except Exception:  # noqa: BLE001
