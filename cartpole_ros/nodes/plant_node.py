@@ -552,8 +552,10 @@ class PlantNode(NodeMixin, Node):
     def summary_lines(self):
         mode = "lockstep" if self.lockstep else "real time"
         answered = self.latency.n
+        span = (f"last sample at t = {self._latest_sample_stamp / 1e9:.4f} s" if self.lockstep and self.samples
+                else f"plant time {self.sim.t:.3f} s")
         lines = [
-            f"{mode}, {self.samples} samples, plant time {self.sim.t:.3f} s, {self.commands_applied} commands applied "
+            f"{mode}, {self.samples} samples, {span}, {self.commands_applied} commands applied "
             f"({self.saturated_commands} saturated)",
             f"sample -> command latency: {self.latency.summary('ms', 1e-3)}",
             f"overruns (answered after the next sample): {self.overruns}"
