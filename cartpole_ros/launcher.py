@@ -309,7 +309,6 @@ class Launcher:
     def node_argv(self, short: str) -> list[str]:
         if short in self.commands:
             return list(self.commands[short])
-        name = node_name(short)
         argv = [self.python, "-m", NODE_MODULE.format(short), "--ros-args", "--params-file", str(self.params)]
         overrides: dict[str, object] = {}
         if self.lockstep:
@@ -319,7 +318,6 @@ class Launcher:
         overrides.update(self.node_params.get(short, {}))
         for key, value in overrides.items():
             argv += ["-p", f"{key}:={format_param(value)}"]
-        del name
         return argv
 
     # -- output --------------------------------------------------------------
@@ -467,7 +465,7 @@ class Launcher:
     def poll(self) -> Child | None:
         """The first essential child that has exited on its own, if any."""
         for child in self.children:
-            if child.returncode is None and child.proc.poll() is not None:
+            if child.proc.poll() is not None:
                 child.returncode = child.proc.returncode
                 if not child.stopping and child.essential:
                     return child

@@ -222,7 +222,12 @@ def main(argv=None) -> int:
     rclpy.init(args=[])
     node = rclpy.create_node("external_check")
     checker = Checker(node, None if args.no_publish else args.step, args.at)
-    executor = SingleThreadedExecutor()
+    try:  # much cheaper per message; spun with a timeout only (see docs/architecture.md)
+        from rclpy.experimental import EventsExecutor
+
+        executor = EventsExecutor()
+    except ImportError:
+        executor = SingleThreadedExecutor()
     executor.add_node(node)
     if args.ready_file:
         open(args.ready_file, "w").close()

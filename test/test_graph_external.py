@@ -92,7 +92,9 @@ def test_external_client_sees_the_contract(tmp_path):
         assert checks[f"min_messages_{topic}"], (topic, result["counts"])
     assert result["counts"]["reference"] >= 1
     assert checks["reference_published"]
-    events = "\n".join(l for l in launch_out.splitlines() if "WARN" in l or "ERROR" in l or "[launch]" in l)
+    (tmp_path / "launch.log").write_text(launch_out)
+    events = "\n".join(l for l in launch_out.splitlines()
+                       if ("WARN" in l or "ERROR" in l or "[launch]" in l) and "missing sample" not in l)
     assert checks["max_abs_theta"], (result["max_abs_theta_rad"], events[-3000:])
     assert checks["estimate_rms"], result["estimate_rms_x_m"]
     err_m = result["final_error_m"]

@@ -142,3 +142,33 @@ def test_demo_summary(tmp_path):
     lat = summary["latency_ms"]
     assert lat["n"] > 1000 and 0 < lat["median"] < lat["p99"] < 1000
     assert summary["samples"]["true_state"] > 1000
+
+
+def test_nodes_subset_with_plant_elsewhere():
+    """`--nodes observer,controller` with the plant started on its own (as on the rig's computer)."""
+    from rosgraph import start, stop
+
+    from cartpole_ros.launcher import default_params_path
+
+    env = ros_env(unique_domain_id())
+    plant = start([sys.executable, "-m", "cartpole_ros.nodes.plant_node", "--ros-args", "--params-file",
+                   str(default_params_path())], env)
+    plant_out = Lines(plant)
+    try:
+        buf = io.StringIO()
+        launcher = Launcher(nodes="observer,controller", env=env, output=buf)
+        launcher.start()
+        try:
+            wait_until(lambda: plant_out.has(LOOP_CLOSED), 40, what="the loop to close across the two launches")
+            assert set(launcher.pids) == {"observer_node", "controller_node"}
+            launcher.request_stop("test done")
+            status = launcher.wait(timeout=30)
+        finally:
+            launcher.stop()
+        assert status == 0, buf.getvalue()[-3000:]
+        assert pids_gone(launcher.pids.values()) == []
+        assert plant.poll() is None, "the launcher must not touch a plant it did not start"
+        # Its controller gone, the plant falls back to 0 V (watchdog, command_timeout_s).
+        wait_until(lambda: plant_out.has("watchdog: no valid command"), 10, what="the plant's watchdog")
+    finally:
+        stop(plant)
