@@ -57,9 +57,19 @@ NODE_MODULE = "cartpole_ros.nodes.{}_node"
 DEFAULT_GRACE_S = 5.0
 # Exit statuses that count as "stopped cleanly" after the launcher asked a node to stop.
 CLEAN_EXIT = {0, -signal.SIGINT, 128 + signal.SIGINT, -signal.SIGTERM, 128 + signal.SIGTERM}
-# Default CPU pinning of the node processes: None = no pinning (see docs in the
-# ``launch`` command's --cpu-affinity help for the measurement behind it).
-DEFAULT_CPU_AFFINITY: str | None = None
+# Default CPU pinning of the node processes: "auto" = all three on one CPU, the
+# lowest this process may use ("none" = no pinning).  Measured on the 2-core
+# machine, real time, 10 s runs of the three nodes with other developers' load
+# (load average 1.2-2.7), 10 runs each, medians (range):
+#   not pinned:    sample->command p50 0.81 ms (0.72-1.09), p99 2.9 ms (2.0-12.7),
+#                  answered after the next sample 2.0 % (0.9-11.3), CPU 6.4 s (5.7-8.5)
+#   one CPU (0):   p50 0.76 ms (0.61-0.88), p99 1.9 ms (1.4-3.8),
+#                  0.8 % (0.3-3.8), CPU 5.6 s (5.0-6.2)
+# Lockstep (5 s simulated, 2 runs each): 0.95-1.24 ms vs 0.87-0.90 ms per sample.
+# Under heavy load (load average 3.2-4.4) neither kept the loop from a stall fault
+# (1 of 3 demo runs each).  Much less than the floor ring's ~3x: the nodes' own
+# callbacks (~0.1-0.2 ms each) dominate the cross-core wake-ups pinning saves.
+DEFAULT_CPU_AFFINITY: str | None = "auto"
 
 TOPIC_JOINT_STATES = "/cartpole/joint_states"
 TOPIC_VOLTAGE = "/cartpole/voltage_cmd"
@@ -116,9 +126,12 @@ def parse_reference_step(text: str) -> ReferenceStep:
 
 
 def parse_cpu_affinity(text: str | Iterable[int] | None) -> set[int] | None:
-    """'0' / '0,1' / '0-1' -> {0, 1}; None, '' or 'none' -> None (no pinning)."""
+    """'0' / '0,1' / '0-1' -> {0, 1}; 'auto' -> {lowest CPU this process may use};
+    None, '' or 'none' -> None (no pinning)."""
     if text is None or (isinstance(text, str) and text.strip().lower() in ("", "none", "off")):
         return None
+    if isinstance(text, str) and text.strip().lower() == "auto":
+        return {min(os.sched_getaffinity(0))}
     cpus: set[int] = set()
     try:
         if isinstance(text, str):
@@ -236,7 +249,9 @@ class Launcher:
         and controller) for deterministic simulated-time runs
     node_params : {"plant": {"initial_state": [0, 0.02, 0, 0]}, ...} extra ``-p`` overrides
     reference_steps : ReferenceSteps published on /cartpole/reference by the graph client
-    cpu_affinity : CPU list ("0", {0}) the node processes are pinned to, None = no pinning
+    cpu_affinity : CPU list ("0", {0}) the node processes are pinned to; "auto" (default)
+        = one CPU, the lowest allowed; None / "none" = no pinning.  Extra processes
+        (the recorder) are not pinned
     env : environment of the nodes (default: os.environ); ROS_AUTOMATIC_DISCOVERY_RANGE
         is set to LOCALHOST unless present
     output : stream for the prefixed lines (default sys.stdout)
@@ -352,7 +367,7 @@ class Launcher:
             )
         except OSError as exc:
             raise CartpoleError(f"cannot start {name} ({argv[0]}): {exc.strerror or exc}") from None
-        if self.cpus is not None:
+        if self.cpus is not None and name.endswith("_node"):
             # Popen returns after exec: the child is a single-threaded interpreter
             # still starting up, so every thread it makes later inherits the mask.
             try:
@@ -363,7 +378,8 @@ class Launcher:
         child.reader = threading.Thread(target=self._read, args=(child,), name=f"read-{name}", daemon=True)
         child.reader.start()
         self.children.append(child)
-        self.log(f"started {name} (pid {proc.pid})" + (f" on CPUs {_cpus(self.cpus)}" if self.cpus else ""))
+        pinned = self.cpus is not None and name.endswith("_node")
+        self.log(f"started {name} (pid {proc.pid})" + (f" on CPU {_cpus(self.cpus)}" if pinned else ""))
         return child
 
     def start(self) -> "Launcher":
@@ -867,6 +883,10 @@ class GraphClient:
 def format_summary(s: Mapping) -> str:
     """The demo's few lines."""
     lines = []
+    if "duration_s" in s:
+        steps = ", ".join(f"{r['value_m']:g} m at t = {r['t_s']:.3f} s" for r in s.get("reference_published", []))
+        lines.append(f"summary: {s['duration_s']:.1f} s of closed loop (t = 0: {s.get('time_zero')})"
+                     + (f"; reference published: {steps}" if steps else ""))
     if "final_error_m" in s:
         lines.append(f"final x {s['final_x_m']:.4f} m, reference {s['reference_m']:g} m, "
                      f"final error {1e3 * s['final_error_m']:.1f} mm")
@@ -877,7 +897,10 @@ def format_summary(s: Mapping) -> str:
         lat = s["latency_ms"]
         lines.append(f"loop latency (sample stamp -> command received) median {lat['median']:.3f} ms, "
                      f"p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms over {lat['n']} commands")
-    lines.append("messages seen: " + ", ".join(f"{k} {v}" for k, v in s.get("samples", {}).items() if v))
+    seen = dict(s.get("samples", {}))
+    if seen.get("true_state"):
+        seen.pop("joint_states", None)  # followed only until true_state showed up
+    lines.append("messages seen: " + ", ".join(f"{k} {v}" for k, v in seen.items() if v))
     return "\n".join(lines)
 
 

@@ -7,8 +7,9 @@ of docs/interfaces.md, nothing more).
 
 While the graph runs (e.g. ``cartpole launch --duration 30``) it
 
-  * waits for /cartpole/joint_states; time zero is the stamp of the first sample
-    it receives, t = stamp - t0 (simulated time when the graph runs in lockstep);
+  * waits for /cartpole/joint_states; t = stamp - t0 where t0 is the stamp of the
+    first sample it receives (wall-clock stamps), or 0 when the stamps are
+    simulated time from 0 (the graph in lockstep);
   * publishes /cartpole/reference (std_msgs/Float64) = STEP metres once t >= AT
     (default 0.5 m at 3 s), after the controller's subscription has matched;
   * watches /cartpole/joint_states, /cartpole/voltage_cmd, /cartpole/state_estimate,

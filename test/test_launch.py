@@ -187,10 +187,13 @@ def test_discovery_range_default_and_user_value_and_cpu_affinity(standin):
     assert launcher.run() == 0
     assert "[plant_node] env LOCALHOST cpus [0]" in out.getvalue()
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
-    launcher, out = _launcher(standin, {"plant": "ok"}, duration=0.5, env=env)
+    launcher, out = _launcher(standin, {"plant": "ok"}, duration=0.5, env=env, cpu_affinity=None)
     assert launcher.run() == 0
     all_cpus = sorted(os.sched_getaffinity(0))
     assert f"[plant_node] env OFF cpus {all_cpus}" in out.getvalue()
+    launcher, out = _launcher(standin, {"plant": "ok"}, duration=0.5)  # default: one CPU, the lowest allowed
+    assert launcher.run() == 0
+    assert f"cpus [{all_cpus[0]}]" in out.getvalue()
 
 
 def test_node_command_line(tmp_path):
@@ -219,6 +222,7 @@ def test_parsers():
             parse_reference_step(bad)
     assert parse_cpu_affinity(None) is None and parse_cpu_affinity("none") is None
     assert parse_cpu_affinity("0") == {0}
+    assert parse_cpu_affinity("auto") == {min(os.sched_getaffinity(0))}
     with pytest.raises(CartpoleError):
         parse_cpu_affinity("999")
     with pytest.raises(CartpoleError):
