@@ -1,0 +1,246 @@
+"""Lockstep speed: simulated seconds per wall second (issue 5, item 3d).
+
+The real nodes in lockstep mode (``lockstep:=true``, ``use_sim_time:=true`` on
+observer and controller, ``duration_s`` on the plant), either as three processes
+(as ``cartpole launch --lockstep`` starts them) or composed in ONE process on one
+executor (as :mod:`cartpole_ros.nodes.container` does).  The plant runs through a
+thin wrapper (``python -m cartpole_ros.bench.lockstep --role plant|container``):
+a :class:`PlantNode` subclass that notes the wall time (perf_counter) each time
+the plant publishes a sample and when ``duration_s`` is reached.  Nothing else
+changes; no subscriber is added.
+
+Real-time factor (``rtf``) = simulated time / wall time over the steady part of
+the run: from the first sample published ``warmup_s`` wall seconds after the
+first sample (start-up: the last links matching, a possible 0.25 s re-send of
+the first sample) to the end.  ``rtf_total`` counts from the very first sample.
+Also: the wall time per loop cycle (p50 / p99 / max, µs), the plant's lockstep
+timeouts and re-sends, and the CPU % of each process over the run.
+
+Run alone: ``python -m cartpole_ros.bench.lockstep --rate 200 --sim-seconds 10 [--composed]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable
+
+from cartpole_ros.bench.floor import _proc_cpu_s, _stop_all, _tail, format_cpu_list
+from cartpole_ros.bench.graph import (
+    EXECUTORS, GraphError, check_cpus, child_env, cpu_pct, gains_for_rate, node_argv, read_events, spawn,
+    summary_lines,
+)
+from cartpole_ros.bench.stats import percentile
+
+
+def bench_lockstep_plant_class():
+    from cartpole_ros.nodes.plant_node import PlantNode
+
+    class BenchLockstepPlant(PlantNode):
+        def __init__(self):
+            super().__init__()
+            if not self.lockstep:
+                raise SystemExit("bench.lockstep: the plant wrapper needs lockstep:=true")
+            self._b_wall: list[int] = []
+            self._b_reported = False
+
+        def _ls_publish(self) -> None:
+            now = time.perf_counter_ns()
+            super()._ls_publish()
+            if not self._done:
+                if not self._b_wall:
+                    sys.stdout.write(json.dumps({"event": "started"}) + "\n")
+                    sys.stdout.flush()
+                self._b_wall.append(now)
+            elif not self._b_reported:
+                self._b_reported = True
+                self._b_report(now)
+
+        def _b_report(self, end_ns: int) -> None:
+            w = self._b_wall
+            cycles = [(b - a) / 1e3 for a, b in zip(w, w[1:] + [end_ns])]
+            out = {
+                "event": "result",
+                "rate_hz": self.rate,
+                "samples": len(w),
+                "period_s": self.period_ns / 1e9,
+                "wall_ns": [w[0], end_ns],
+                "cycle_us_p50": percentile(cycles, 50) if cycles else math.nan,
+                "cycle_us_p99": percentile(cycles, 99) if cycles else math.nan,
+                "cycle_us_max": max(cycles) if cycles else math.nan,
+                "lockstep_timeouts": self.lockstep_timeouts,
+                "lockstep_resends": self.lockstep_resends,
+                "walls_ns": w,
+            }
+            sys.stdout.write(json.dumps(out) + "\n")
+            sys.stdout.flush()
+
+    return BenchLockstepPlant
+
+
+def run_child(role: str, ros_argv: list[str]) -> int:
+    from cartpole_ros.nodes.common import run
+
+    plant = bench_lockstep_plant_class()
+    if role == "plant":
+        return run(plant, "plant_node", ros_argv)
+    from cartpole_ros.nodes.controller_node import ControllerNode
+    from cartpole_ros.nodes.observer_node import ObserverNode
+
+    return run([plant, ObserverNode, ControllerNode], "container", ros_argv)
+
+
+def rtf_from_walls(walls_ns: list[int], end_ns: int, period_s: float, warmup_s: float) -> tuple[float, float, int]:
+    """(steady rtf, total rtf, first steady sample index) from the publish times of the samples."""
+    if not walls_ns or end_ns <= walls_ns[0]:
+        return math.nan, math.nan, 0
+    n = len(walls_ns)
+    total = n * period_s / ((end_ns - walls_ns[0]) / 1e9)
+    start = walls_ns[0] + int(warmup_s * 1e9)
+    k = next((i for i, w in enumerate(walls_ns) if w >= start), None)
+    if k is None or n - k < 10:  # run too short for a warm-up: use everything
+        return total, total, 0
+    return (n - k) * period_s / ((end_ns - walls_ns[k]) / 1e9), total, k
+
+
+def run_lockstep(rate_hz: float, sim_seconds: float, composed: bool = False, executor: str = "events",
+                 cpu_affinity=None, domain_id: int | None = None, warmup_s: float = 0.5, *,
+                 params: str | os.PathLike | None = None, workdir: str | os.PathLike | None = None,
+                 start_timeout_s: float = 30.0, grace_s: float = 5.0,
+                 on_started: Callable[[dict], None] | None = None) -> dict:
+    """A lockstep run of ``sim_seconds`` simulated seconds at ``rate_hz``; returns its speed.
+
+    Keys: rtf, rtf_total, wall_s, samples, cycle_us_p50/p99/max, lockstep_timeouts,
+    lockstep_resends, cpu_pct (process -> % of one core over the run), summaries, pids.
+    Every process in its own process group, stopped (SIGINT, SIGKILL after grace_s)
+    however this ends.
+    """
+    if executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r}")
+    if not (rate_hz > 0 and math.isfinite(rate_hz)) or not (sim_seconds > 0 and math.isfinite(sim_seconds)):
+        raise ValueError("rate_hz and sim_seconds must be positive")
+    cpus = check_cpus(cpu_affinity)
+    if domain_id is None:
+        domain_id = int(os.environ.get("ROS_DOMAIN_ID", "0"))
+    env = child_env(domain_id, executor)
+    procs: dict[str, subprocess.Popen] = {}
+    logs: dict[str, object] = {}
+    result = None
+    cpu0 = cpu1 = t0 = t1 = None
+    with tempfile.TemporaryDirectory(prefix="cartpole_bench_lockstep_") as tmp:
+        gains = Path(params) if params is not None else gains_for_rate(rate_hz, workdir or tmp)
+        common = {"lockstep": True, "sensor_rate_hz": float(rate_hz)}
+        plant_over = dict(common, duration_s=float(sim_seconds), start_timeout_s=float(start_timeout_s))
+        main = "container" if composed else "plant"
+        wrapper = [sys.executable, "-m", "cartpole_ros.bench.lockstep", "--role", main,
+                   "--ros-args", "--params-file", str(gains)]
+        for k, v in plant_over.items():  # (in one process -p reaches every node; lockstep implies use_sim_time)
+            wrapper += ["-p", f"{k}:={_fmt(v)}"]
+        try:
+            if not composed:
+                for short in ("observer", "controller"):
+                    logs[short] = tempfile.TemporaryFile(dir=tmp)
+                    procs[short] = spawn(node_argv(short, gains, dict(common, use_sim_time=True)), env, cpus,
+                                         logs[short], subprocess.STDOUT)
+            logs[main] = tempfile.TemporaryFile(dir=tmp)
+            procs[main] = spawn(wrapper, env, cpus, subprocess.PIPE, logs[main])
+            pids = {n: p.pid for n, p in procs.items()}
+            if on_started:
+                on_started(dict(pids))
+            buf = bytearray()
+            deadline = time.monotonic() + start_timeout_s + 15.0 + 2.0 * sim_seconds
+            while result is None:
+                for name, p in procs.items():
+                    rc = p.poll()
+                    if rc is not None:
+                        raise GraphError(f"lockstep {name} (pid {p.pid}) exited early with code {rc}: "
+                                         f"{_tail(logs[name], 1500)}")
+                if time.monotonic() > deadline:
+                    raise GraphError(f"lockstep run timed out (plant log: {_tail(logs[main], 1500)})")
+                for ev in read_events(procs[main], buf, 0.1):
+                    if ev["event"] == "started":
+                        t0 = time.monotonic()
+                        cpu0 = {n: _proc_cpu_s(p.pid) for n, p in procs.items()}
+                    elif ev["event"] == "result":
+                        t1 = time.monotonic()
+                        cpu1 = {n: _proc_cpu_s(p.pid) for n, p in procs.items()}
+                        result = ev
+        finally:
+            outs = _stop_all(procs, grace_s)
+            texts = {}
+            for name, fh in logs.items():
+                texts[name] = outs.get(name, "") + "\n" + _tail(fh, 20000)
+                fh.close()
+    walls = result.pop("walls_ns")
+    end_ns = result["wall_ns"][1]
+    rtf, rtf_total, k = rtf_from_walls(walls, end_ns, result["period_s"], warmup_s)
+    summaries = []
+    for name in procs:
+        summaries += summary_lines(texts.get(name, ""))
+    return {
+        "rtf": rtf,
+        "rtf_total": rtf_total,
+        "wall_s": (end_ns - walls[0]) / 1e9,
+        "sim_s": len(walls) * result["period_s"],
+        "samples": result["samples"],
+        "steady_from_sample": k,
+        "cycle_us_p50": result["cycle_us_p50"],
+        "cycle_us_p99": result["cycle_us_p99"],
+        "cycle_us_max": result["cycle_us_max"],
+        "lockstep_timeouts": result["lockstep_timeouts"],
+        "lockstep_resends": result["lockstep_resends"],
+        "cpu_pct": cpu_pct(cpu0, cpu1, t0, t1, procs),
+        "composed": bool(composed),
+        "rate_hz": float(rate_hz),
+        "executor": executor,
+        "cpu_affinity": format_cpu_list(cpus) or None,
+        "summaries": summaries,
+        "pids": pids,
+    }
+
+
+def _fmt(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros = []
+    if "--ros-args" in argv:
+        i = argv.index("--ros-args")
+        argv, ros = argv[:i], argv[i:]
+    p = argparse.ArgumentParser(prog="python -m cartpole_ros.bench.lockstep",
+                                description="Lockstep speed of the real nodes (simulated s per wall s).")
+    p.add_argument("--role", choices=("plant", "container"), help="child process (used by the driver)")
+    p.add_argument("--rate", type=float, default=200.0)
+    p.add_argument("--sim-seconds", type=float, default=10.0)
+    p.add_argument("--composed", action="store_true", help="the three nodes in one process")
+    p.add_argument("--executor", choices=EXECUTORS, default="events")
+    p.add_argument("--cpu-affinity", default=None, metavar="LIST")
+    p.add_argument("--domain-id", type=int, default=None)
+    args = p.parse_args(argv)
+    if args.role:
+        return run_child(args.role, [sys.argv[0]] + ros)
+    try:
+        res = run_lockstep(args.rate, args.sim_seconds, composed=args.composed, executor=args.executor,
+                           cpu_affinity=args.cpu_affinity, domain_id=args.domain_id)
+    except (GraphError, ValueError) as exc:
+        print(f"bench lockstep: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
