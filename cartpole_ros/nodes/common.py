@@ -534,7 +534,15 @@ def spin_nodes(nodes) -> None:
         executor.add_node(node)
     try:
         while rclpy.ok():
-            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            try:
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            except RuntimeError:
+                # A SIGINT/SIGTERM shuts the context down under a running callback; the
+                # EventsExecutor then fails to convert that callback's argument. That is the
+                # shutdown we asked for, not a crash; anything while still ok() is.
+                if rclpy.ok():
+                    raise
+                break
     finally:
         for node in nodes:
             try:
