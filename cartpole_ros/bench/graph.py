@@ -191,6 +191,86 @@ def _emit(obj: dict) -> None:
     sys.stdout.flush()
 
 
+def machine_busy_s() -> float | None:
+    """CPU seconds the whole machine has been busy (all cores; /proc/stat, iowait counts as idle)."""
+    try:
+        with open("/proc/stat") as fh:
+            fields = fh.readline().split()
+    except OSError:
+        return None
+    v = [int(x) for x in fields[1:]]
+    idle = v[3] + (v[4] if len(v) > 4 else 0)
+    return (sum(v[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+
+
+class LoadSampler:
+    """Background thread: every ``period_s`` the machine's busy CPU time and that of ``pids``.
+
+    :meth:`background_pct` is the CPU the rest of the machine (other developers' runs)
+    used between two instants, in % of one core: what disturbed a measurement window.
+    """
+
+    def __init__(self, period_s: float = 0.5):
+        import threading
+
+        self.period_s = period_s
+        self.pids: set[int] = set()
+        self.samples: list[tuple[float, float | None, dict]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="load-sampler", daemon=True)
+
+    def __enter__(self) -> "LoadSampler":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def watch(self, pids) -> None:
+        self.pids |= set(pids)
+        self.sample()
+
+    def sample(self) -> None:
+        mine = {pid: _proc_cpu_s(pid) for pid in list(self.pids)}
+        self.samples.append((time.monotonic(), machine_busy_s(), mine))
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            self.sample()
+
+    def background_pct(self, t0: float, t1: float) -> float:
+        """% of one core used by everything but the watched processes (and this one) in [t0, t1]."""
+        inside = [s for s in self.samples if t0 - self.period_s <= s[0] <= t1 + self.period_s]
+        a = min(inside, key=lambda s: abs(s[0] - t0), default=None)
+        b = min(inside, key=lambda s: abs(s[0] - t1), default=None)
+        if a is None or b is None or b[0] <= a[0] or a[1] is None or b[1] is None:
+            return math.nan
+        mine = 0.0
+        for pid, c1 in b[2].items():
+            c0 = a[2].get(pid)
+            if c0 is not None and c1 is not None:
+                mine += c1 - c0
+        return max(0.0, 100.0 * ((b[1] - a[1]) - mine) / (b[0] - a[0]))
+
+
+def wait_idle(max_wait_s: float, min_idle_cores: float = 1.7, probe_s: float = 1.0) -> dict:
+    """Wait (up to ``max_wait_s``) until the machine was idle for ``min_idle_cores`` cores over
+    ``probe_s``; returns {"waited_s", "idle_cores"} (the last probe)."""
+    t_start = time.monotonic()
+    idle = math.nan
+    while True:
+        b0, t0 = machine_busy_s(), time.monotonic()
+        time.sleep(probe_s)
+        b1, t1 = machine_busy_s(), time.monotonic()
+        if b0 is None or b1 is None:
+            break
+        idle = len(os.sched_getaffinity(0)) - (b1 - b0) / (t1 - t0)
+        if idle >= min_idle_cores or time.monotonic() - t_start >= max_wait_s:
+            break
+    return {"waited_s": time.monotonic() - t_start, "idle_cores": idle}
+
+
 # --------------------------------------------------------------------------- child: the plant wrapper
 
 def bench_plant_class(seconds: float, warmup_s: float):
@@ -355,6 +435,7 @@ def run_graph(rate_hz: float, seconds: float, executor: str = "events", cpu_affi
         result = None
         cpu0 = cpu1 = t0 = t1 = None
         outs: dict[str, str] = {}
+        sampler = LoadSampler().__enter__()
         try:
             if not composed:
                 for short in ("observer", "controller"):
@@ -364,6 +445,7 @@ def run_graph(rate_hz: float, seconds: float, executor: str = "events", cpu_affi
             logs[main] = tempfile.TemporaryFile(dir=tmp)
             procs[main] = spawn(wrapper, env, cpus, subprocess.PIPE, logs[main])
             pids = {name: p.pid for name, p in procs.items()}
+            sampler.watch(pids.values())
             if on_started:
                 on_started(dict(pids))
             buf = bytearray()
@@ -386,12 +468,15 @@ def run_graph(rate_hz: float, seconds: float, executor: str = "events", cpu_affi
                         window_started = True
                         t0 = time.monotonic()
                         cpu0 = {n: _proc_cpu_s(p.pid) for n, p in procs.items()}
+                        sampler.sample()
                     elif kind == "window_end":
                         t1 = time.monotonic()
                         cpu1 = {n: _proc_cpu_s(p.pid) for n, p in procs.items()}
+                        sampler.sample()
                     elif kind == "result":
                         result = ev
         finally:
+            sampler.__exit__(None, None, None)
             outs = _stop_all(procs, grace_s)
             texts = {}
             for name, fh in logs.items():
@@ -419,6 +504,7 @@ def run_graph(rate_hz: float, seconds: float, executor: str = "events", cpu_affi
         "graph_period_jitter_max_ms": result["period_jitter_max_ms"],
         "graph_plant_counters": result["plant_counters"],
         "cpu_pct": cpu,
+        "background_cpu_pct": sampler.background_pct(t0, t1),
         "graph_summaries": summaries,
         "graph_composed": bool(composed),
         "graph_params": str(gains),

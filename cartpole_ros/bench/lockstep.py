@@ -34,7 +34,7 @@ from typing import Callable
 
 from cartpole_ros.bench.floor import _proc_cpu_s, _stop_all, _tail, format_cpu_list
 from cartpole_ros.bench.graph import (
-    EXECUTORS, GraphError, check_cpus, child_env, cpu_pct, gains_for_rate, node_argv, read_events, spawn,
+    EXECUTORS, GraphError, LoadSampler, check_cpus, child_env, cpu_pct, gains_for_rate, node_argv, read_events, spawn,
     summary_lines,
 )
 from cartpole_ros.bench.stats import percentile
@@ -143,6 +143,7 @@ def run_lockstep(rate_hz: float, sim_seconds: float, composed: bool = False, exe
                    "--ros-args", "--params-file", str(gains)]
         for k, v in plant_over.items():  # (in one process -p reaches every node; lockstep implies use_sim_time)
             wrapper += ["-p", f"{k}:={_fmt(v)}"]
+        sampler = LoadSampler(0.25).__enter__()
         try:
             if not composed:
                 for short in ("observer", "controller"):
@@ -152,6 +153,7 @@ def run_lockstep(rate_hz: float, sim_seconds: float, composed: bool = False, exe
             logs[main] = tempfile.TemporaryFile(dir=tmp)
             procs[main] = spawn(wrapper, env, cpus, subprocess.PIPE, logs[main])
             pids = {n: p.pid for n, p in procs.items()}
+            sampler.watch(pids.values())
             if on_started:
                 on_started(dict(pids))
             buf = bytearray()
@@ -168,11 +170,14 @@ def run_lockstep(rate_hz: float, sim_seconds: float, composed: bool = False, exe
                     if ev["event"] == "started":
                         t0 = time.monotonic()
                         cpu0 = {n: _proc_cpu_s(p.pid) for n, p in procs.items()}
+                        sampler.sample()
                     elif ev["event"] == "result":
                         t1 = time.monotonic()
                         cpu1 = {n: _proc_cpu_s(p.pid) for n, p in procs.items()}
+                        sampler.sample()
                         result = ev
         finally:
+            sampler.__exit__(None, None, None)
             outs = _stop_all(procs, grace_s)
             texts = {}
             for name, fh in logs.items():
@@ -197,6 +202,7 @@ def run_lockstep(rate_hz: float, sim_seconds: float, composed: bool = False, exe
         "lockstep_timeouts": result["lockstep_timeouts"],
         "lockstep_resends": result["lockstep_resends"],
         "cpu_pct": cpu_pct(cpu0, cpu1, t0, t1, procs),
+        "background_cpu_pct": sampler.background_pct(t0, t1),
         "composed": bool(composed),
         "rate_hz": float(rate_hz),
         "executor": executor,

@@ -71,8 +71,13 @@ def register(sub) -> None:
     p.add_argument("--executor", choices=("events", "single"), default=None,
                    help="executor of every process (default: $CARTPOLE_EXECUTOR, else events)")
     p.add_argument("--cpu-affinity", metavar="LIST", default=None,
-                   help="pin every benchmark process (floor, graph, lockstep) to these CPUs, e.g. 0 or 0-1 "
-                   "(default: no pinning, like cartpole launch)")
+                   help="pin every benchmark process (floor, graph, lockstep) to these CPUs: a list (0, 0-1), "
+                   "'auto' (the lowest CPU this process may use) or 'none'; default: what cartpole launch does "
+                   "by default")
+    p.add_argument("--wait-idle", metavar="S", type=float, default=0.0,
+                   help="before each measurement wait up to S seconds for the machine to be idle (other "
+                   "developers' runs on a shared machine); default 0: do not wait. Every figure comes with "
+                   "the CPU the rest of the machine used meanwhile (background_cpu_pct)")
     p.add_argument("--domain-id", metavar="ID", type=int, default=None,
                    help=f"ROS_DOMAIN_ID of every benchmark process (default {DEFAULT_DOMAIN_ID})")
     p.set_defaults(func=run)
@@ -156,16 +161,59 @@ def _median_tree(runs: list[dict], template: dict):
     return out
 
 
-def one_run(args, domain_id: int, executor: str, workdir: str) -> dict:
+def resolve_cpus(text: str | None) -> set[int] | None:
+    """--cpu-affinity: LIST / 'auto' / 'none'; None -> the launcher's default pinning."""
+    from cartpole_ros.bench.floor import parse_cpu_list
+    from cartpole_ros.errors import CartpoleError
+
+    if text is None:
+        try:
+            from cartpole_ros.launcher import DEFAULT_CPU_AFFINITY as text
+        except ImportError:
+            text = None
+    if text is None or text.strip().lower() in ("", "none", "off"):
+        return None
+    allowed = os.sched_getaffinity(0)
+    if text.strip().lower() == "auto":
+        return {min(allowed)}
+    try:
+        cpus = parse_cpu_list(text)
+    except ValueError as exc:
+        raise CartpoleError(f"--cpu-affinity: {exc}") from None
+    if not cpus <= allowed:
+        raise CartpoleError(f"--cpu-affinity: CPUs {sorted(cpus - allowed)} not available "
+                            f"(this process may use {sorted(allowed)})")
+    return cpus
+
+
+def one_run(args, domain_id: int, executor: str, workdir: str, cpus: set[int] | None) -> dict:
     from cartpole_ros.bench.core import measure
     from cartpole_ros.bench.floor import run_floor
-    from cartpole_ros.bench.graph import run_graph
+    from cartpole_ros.bench.graph import LoadSampler, run_graph, wait_idle
     from cartpole_ros.bench.lockstep import run_lockstep
 
+    pin = ",".join(str(c) for c in sorted(cpus)) if cpus else None
     r: dict = {"load_average_start": list(os.getloadavg())}
-    floor = run_floor(args.rate, args.seconds, executor=executor, cpu_affinity=args.cpu_affinity,
-                      domain_id=domain_id, warmup_s=args.warmup)
-    graph = run_graph(args.rate, args.seconds, executor=executor, cpu_affinity=args.cpu_affinity,
+    waits = []
+
+    def settle():
+        if args.wait_idle > 0:
+            waits.append(wait_idle(args.wait_idle))
+
+    settle()
+    window = {}
+    with LoadSampler() as sampler:
+        def on_window_start(pids):
+            window["t0"] = time.monotonic()
+            sampler.sample()
+
+        floor = run_floor(args.rate, args.seconds, executor=executor, cpu_affinity=pin,
+                          domain_id=domain_id, warmup_s=args.warmup,
+                          on_started=lambda pids: sampler.watch(pids.values()), on_window_start=on_window_start)
+    t0 = window.get("t0")
+    floor_bg = sampler.background_pct(t0, t0 + floor["floor_window_s"]) if t0 else math.nan
+    settle()
+    graph = run_graph(args.rate, args.seconds, executor=executor, cpu_affinity=pin,
                       domain_id=domain_id, warmup_s=args.warmup, workdir=workdir)
     r.update({
         "floor_p50_ms": floor["floor_p50_ms"], "floor_p99_ms": floor["floor_p99_ms"],
@@ -177,19 +225,24 @@ def one_run(args, domain_id: int, executor: str, workdir: str) -> dict:
         "graph_overruns": graph["graph_overruns"], "graph_skipped": graph["graph_skipped"],
         "graph_period_jitter_p99_ms": graph["graph_period_jitter_p99_ms"],
         "cpu_pct": graph["cpu_pct"],
+        "floor_background_cpu_pct": floor_bg,
+        "graph_background_cpu_pct": graph["background_cpu_pct"],
         "p50_ratio": _ratio(graph["graph_p50_ms"], floor["floor_p50_ms"]),
         "p99_ratio": _ratio(graph["graph_p99_ms"], floor["floor_p99_ms"]),
         "graph_summaries": graph["graph_summaries"],
     })
     pids = [*floor["pids"].values(), *graph["pids"].values()]
     if args.composed:
-        comp = run_graph(args.rate, args.seconds, executor=executor, cpu_affinity=args.cpu_affinity,
+        settle()
+        comp = run_graph(args.rate, args.seconds, executor=executor, cpu_affinity=pin,
                          domain_id=domain_id, warmup_s=args.warmup, workdir=workdir, composed=True)
         r.update({
             "composed_graph_p50_ms": comp["graph_p50_ms"], "composed_graph_p99_ms": comp["graph_p99_ms"],
             "composed_graph_max_ms": comp["graph_max_ms"],
             "composed_missed_period_pct": comp["missed_period_pct"],
             "composed_cpu_pct": comp["cpu_pct"],
+            "composed_background_cpu_pct": comp["background_cpu_pct"],
+            "composed_p50_ratio": _ratio(comp["graph_p50_ms"], floor["floor_p50_ms"]),
             "composed_p99_ratio": _ratio(comp["graph_p99_ms"], floor["floor_p99_ms"]),
         })
         pids += comp["pids"].values()
@@ -197,17 +250,21 @@ def one_run(args, domain_id: int, executor: str, workdir: str) -> dict:
         kinds = [False] if args.no_container else [False, True]
         for composed in kinds:
             for rate in LOCKSTEP_RATES:
+                settle()
                 ls = run_lockstep(rate, args.lockstep_seconds, composed=composed, executor=executor,
-                                  cpu_affinity=args.cpu_affinity, domain_id=domain_id, workdir=workdir)
+                                  cpu_affinity=pin, domain_id=domain_id, workdir=workdir)
                 key = f"lockstep{'_container' if composed else ''}_rtf_{rate:g}hz"
                 r[key] = ls["rtf"]
                 r[f"{key}_total"] = ls["rtf_total"]
                 r[f"lockstep{'_container' if composed else ''}_cycle_us_p50_{rate:g}hz"] = ls["cycle_us_p50"]
                 r[f"lockstep{'_container' if composed else ''}_timeouts_{rate:g}hz"] = ls["lockstep_timeouts"]
+                r[f"lockstep{'_container' if composed else ''}_background_cpu_pct_{rate:g}hz"] = ls["background_cpu_pct"]
                 pids += ls["pids"].values()
     core = measure()
     r.update(core)
     r["load_average_end"] = list(os.getloadavg())
+    if waits:
+        r["idle_waits"] = waits
     r["pids"] = pids  # every process this run started (all stopped by now)
     return r
 
@@ -223,16 +280,19 @@ def _format_text(res: dict) -> str:
         f"{res['machine']['python']}, rclpy {res['machine']['rclpy']}, {res['machine']['rmw']}; "
         f"load average at start {', '.join(f'{v:.2f}' for v in res['load_average'])}",
         "",
-        f"{'':28s}{'p50 ms':>9s}{'p99 ms':>9s}{'max ms':>9s}{'missed %':>10s}",
+        f"{'':28s}{'p50 ms':>9s}{'p99 ms':>9s}{'max ms':>9s}{'missed %':>10s}{'background CPU %':>18s}",
         f"{'(a) floor (bare rclpy)':28s}{f(res['floor_p50_ms']):>9s}{f(res['floor_p99_ms']):>9s}"
-        f"{f(res['floor_max_ms']):>9s}{f(res['floor_missed_period_pct'], '.2f'):>10s}",
+        f"{f(res['floor_max_ms']):>9s}{f(res['floor_missed_period_pct'], '.2f'):>10s}"
+        f"{f(res.get('floor_background_cpu_pct'), '.1f'):>18s}",
         f"{'(b) graph (real nodes)':28s}{f(res['graph_p50_ms']):>9s}{f(res['graph_p99_ms']):>9s}"
-        f"{f(res['graph_max_ms']):>9s}{f(res['missed_period_pct'], '.2f'):>10s}",
+        f"{f(res['graph_max_ms']):>9s}{f(res['missed_period_pct'], '.2f'):>10s}"
+        f"{f(res.get('graph_background_cpu_pct'), '.1f'):>18s}",
     ]
     if "composed_graph_p99_ms" in res:
         lines.append(f"{'    graph in one process':28s}{f(res['composed_graph_p50_ms']):>9s}"
                      f"{f(res['composed_graph_p99_ms']):>9s}{f(res['composed_graph_max_ms']):>9s}"
-                     f"{f(res['composed_missed_period_pct'], '.2f'):>10s}")
+                     f"{f(res['composed_missed_period_pct'], '.2f'):>10s}"
+                     f"{f(res.get('composed_background_cpu_pct'), '.1f'):>18s}")
     lines += [
         f"(c) ratio graph/floor: p50 {f(res['p50_ratio'], '.2f')}, p99 {f(res['p99_ratio'], '.2f')} "
         f"(target p99 <= {TARGET_P99_RATIO:g}, missed < {TARGET_MISSED_PCT:g} %)",
@@ -269,7 +329,7 @@ def _format_text(res: dict) -> str:
 # --------------------------------------------------------------------------- command
 
 def run(args: argparse.Namespace) -> int:
-    from cartpole_ros.bench.floor import FloorError, parse_cpu_list
+    from cartpole_ros.bench.floor import FloorError
     from cartpole_ros.bench.graph import GraphError
     from cartpole_ros.errors import CartpoleError
 
@@ -283,12 +343,7 @@ def run(args: argparse.Namespace) -> int:
         raise CartpoleError(f"--warmup must be >= 0, got {args.warmup}")
     if not (args.lockstep_seconds > 0 and math.isfinite(args.lockstep_seconds)):
         raise CartpoleError(f"--lockstep-seconds must be positive, got {args.lockstep_seconds}")
-    try:
-        cpus = parse_cpu_list(args.cpu_affinity)
-    except ValueError as exc:
-        raise CartpoleError(f"--cpu-affinity: {exc}") from None
-    if cpus and not cpus <= os.sched_getaffinity(0):
-        raise CartpoleError(f"--cpu-affinity: CPUs {sorted(cpus - os.sched_getaffinity(0))} not available")
+    cpus = resolve_cpus(args.cpu_affinity)
     domain_id = DEFAULT_DOMAIN_ID if args.domain_id is None else args.domain_id
     if not 0 <= domain_id <= 232:
         raise CartpoleError(f"--domain-id must be within [0, 232], got {domain_id}")
@@ -304,10 +359,10 @@ def run(args: argparse.Namespace) -> int:
             if not args.json:
                 print(f"run {i + 1}/{args.runs} ...", file=sys.stderr, flush=True)
             try:
-                runs.append(one_run(args, domain_id, executor, workdir))
+                runs.append(one_run(args, domain_id, executor, workdir, cpus))
             except (FloorError, GraphError, ValueError) as exc:
                 raise CartpoleError(str(exc)) from None
-    skip = ("graph_summaries", "pids", "load_average_start", "load_average_end")
+    skip = ("graph_summaries", "pids", "load_average_start", "load_average_end", "idle_waits")
     med = _median_tree(runs, {k: v for k, v in runs[0].items() if k not in skip})
     spread = {}
     flat_runs = [_flatten({k: v for k, v in r.items() if k not in skip}) for r in runs]
