@@ -30,6 +30,23 @@ With it, in real time, the nodes start in a gated order (plant and controller;
 once the client receives samples and sees the command publisher, the observer)
 so that the client sees the loop close and every command.
 
+Recording (``--record DIR``, :class:`RecordSpec`): the recorder (``cartpole
+record``) is started with the graph, the plant with ``paused:=true`` (no sample
+is taken, in real time or lockstep) and every loop publisher with a deeper
+history (``qos_overrides.<topic>.publisher.depth``).  The plant is released
+(``paused:=false``, a parameter call of the graph client) only once
+
+  1. the recorder is subscribed to every loop topic and *its* subscriptions have
+     matched every publisher (``cartpole record --ready-when matched``), and
+  2. every loop publisher has matched every subscription visible in the graph
+     (the nodes' ``subscribers <topic>`` counts on /diagnostics),
+
+so neither side of the asymmetric DDS discovery can lose the first samples.
+The parameter file used (the file plus the ``-p`` overrides) is written to
+``DIR/params.yaml``, where ``cartpole analyze/plot/reestimate`` look for it.  At
+the end the nodes are stopped first, then the recorder (SIGINT: the bag is
+closed, metadata.yaml written, per-topic counts printed).
+
 Python API: :class:`Launcher` (start / wait / stop, context manager) and
 :func:`launch` (start, run to the end, return the exit status), used by the
 ``launch`` and ``demo`` commands, the tests and the benchmark.
@@ -42,9 +59,10 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, Sequence, TextIO
 
@@ -76,6 +94,21 @@ TOPIC_VOLTAGE = "/cartpole/voltage_cmd"
 TOPIC_ESTIMATE = "/cartpole/state_estimate"
 TOPIC_TRUE_STATE = "/cartpole/true_state"
 TOPIC_REFERENCE = "/cartpole/reference"
+TOPIC_CLOCK = "/clock"
+TOPIC_DIAGNOSTICS = "/diagnostics"
+
+# --record: publisher history of the loop topics (samples a reliable writer can still
+# re-send to a reader that matched late or fell behind: 4 s at 500 Hz, ~2 s of lockstep).
+RECORD_PUBLISHER_DEPTH = 2000
+RECORD_SUBSCRIBER_DEPTH = 5000  # the recorder's queue (taken every 10 ms)
+# Loop publishers per node (what the recorder waits for; /clock only in lockstep).
+LOOP_PUBLISHERS = {
+    "plant": (TOPIC_JOINT_STATES, TOPIC_TRUE_STATE),
+    "observer": (TOPIC_ESTIMATE,),
+    "controller": (TOPIC_VOLTAGE,),
+}
+# -p names that are recording plumbing, not part of the experiment (kept out of params.yaml).
+_PLUMBING = ("paused", "qos_overrides.")
 
 
 # ---------------------------------------------------------------------------
@@ -234,6 +267,22 @@ class ExtraProcess:
     essential: bool = True
 
 
+@dataclass
+class RecordSpec:
+    """``--record DIR``: record the run into the bag directory ``output`` (must not exist)."""
+
+    output: Path
+    storage: str = "mcap"
+    ready_timeout: float = 30.0  # wall seconds for the recorder + publishers to match
+    publisher_depth: int = RECORD_PUBLISHER_DEPTH
+    extra_args: list[str] = field(default_factory=list)  # more `cartpole record` arguments
+
+    def __post_init__(self) -> None:
+        self.output = Path(self.output)
+        if self.storage not in ("mcap", "sqlite3"):
+            raise CartpoleError(f"--storage: unknown storage {self.storage!r} (choose mcap or sqlite3)")
+
+
 class Launcher:
     """Start the nodes, copy their output with prefixes, stop them all.
 
@@ -261,6 +310,11 @@ class Launcher:
     monitor : create the graph client even without steps (to collect a summary)
     loop_timeout : with a graph client, fail when the loop has not closed after this
         many wall seconds
+    record : bag directory (or :class:`RecordSpec`): record the run, the plant held
+        until the recorder listens (module docstring); ``DIR/params.yaml`` is written
+    storage : storage of ``record`` when it is a path: "mcap" (default) or "sqlite3"
+    remaps : {"controller": {"/cartpole/state_estimate": "/cartpole/true_state"}}: topic remaps
+        (``--ros-args -r FROM:=TO``) per node, e.g. state feedback from the true state
     """
 
     def __init__(
@@ -280,6 +334,9 @@ class Launcher:
         monitor: bool = False,
         python: str = sys.executable,
         loop_timeout: float = 60.0,
+        record: str | os.PathLike | RecordSpec | None = None,
+        storage: str = "mcap",
+        remaps: Mapping[str, Mapping[str, str]] | None = None,
     ):
         self.nodes = parse_nodes(nodes)
         self.commands = {k[: -len("_node")] if k.endswith("_node") else k: list(v) for k, v in (commands or {}).items()}
@@ -297,6 +354,13 @@ class Launcher:
         for key in self.node_params:
             if key not in NODES:
                 raise CartpoleError(f"node_params: unknown node {key!r}")
+        self.remaps = {node_name(k)[: -len("_node")]: dict(v) for k, v in (remaps or {}).items()}
+        for key, rules in self.remaps.items():
+            if key not in NODES:
+                raise CartpoleError(f"--remap: unknown node {key!r}")
+            for src, dst in rules.items():
+                if not (str(src).startswith("/") and str(dst).startswith("/")):
+                    raise CartpoleError(f"--remap {key}:{src}:={dst}: give absolute topic names")
         self.reference_steps = tuple(
             s if isinstance(s, ReferenceStep) else parse_reference_step(s) for s in reference_steps
         )
@@ -311,8 +375,17 @@ class Launcher:
         self.python = python
         self.loop_timeout = float(loop_timeout)  # with a graph client: the loop must close by then
         self.children: list[Child] = []
-        self.client = None  # GraphClient, when steps / monitor / lockstep duration need one
-        self._want_client = bool(self.reference_steps) or monitor or (self.lockstep and duration is not None)
+        self.client = None  # GraphClient, when steps / monitor / lockstep duration / recording need one
+        if record is not None and not isinstance(record, RecordSpec):
+            record = RecordSpec(Path(record), storage)
+        self.record: RecordSpec | None = record
+        if record is not None:
+            self._check_record(record)
+        self._want_client = (bool(self.reference_steps) or monitor or (self.lockstep and duration is not None)
+                             or record is not None)
+        self._record_ready: Path | None = None
+        self._record_finished = False
+        self.bag_counts: dict[str, int] | None = None  # per-topic counts of the closed bag (--record)
         self._out_lock = threading.Lock()
         self._stop_requested: str | None = None
         self._signals = 0
@@ -325,15 +398,147 @@ class Launcher:
         if short in self.commands:
             return list(self.commands[short])
         argv = [self.python, "-m", NODE_MODULE.format(short), "--ros-args", "--params-file", str(self.params)]
+        for key, value in self.overrides(short).items():
+            argv += ["-p", f"{key}:={format_param(value)}"]
+        for src, dst in self.remaps.get(short, {}).items():
+            argv += ["-r", f"{src}:={dst}"]
+        return argv
+
+    def overrides(self, short: str, plumbing: bool = True) -> dict[str, object]:
+        """The ``-p`` overrides of one node (``plumbing=False``: without the recording ones)."""
         overrides: dict[str, object] = {}
         if self.lockstep:
             overrides["lockstep"] = True  # the observer and controller then take /clock (use_sim_time)
             if short == "plant" and self.duration is not None:
                 overrides["duration_s"] = float(self.duration)  # sampling stops exactly there
+        if self.record is not None and plumbing:
+            if short == "plant":
+                overrides["paused"] = True  # released once the recorder listens (start())
+            for topic in self._loop_topics(short):
+                overrides[f"qos_overrides.{topic}.publisher.depth"] = int(self.record.publisher_depth)
         overrides.update(self.node_params.get(short, {}))
-        for key, value in overrides.items():
-            argv += ["-p", f"{key}:={format_param(value)}"]
-        return argv
+        if not plumbing:
+            overrides = {k: v for k, v in overrides.items() if not k.startswith(_PLUMBING)}
+        return overrides
+
+    def _loop_topics(self, short: str) -> tuple[str, ...]:
+        topics_ = LOOP_PUBLISHERS.get(short, ())
+        if short == "plant" and self.lockstep:
+            topics_ = (*topics_, TOPIC_CLOCK)
+        return topics_
+
+    # -- recording -------------------------------------------------------------
+    def _check_record(self, spec: RecordSpec) -> None:
+        out = spec.output
+        if out.exists() or out.is_symlink():
+            raise CartpoleError(f"--record {out}: already exists; not overwriting it")
+        if not out.parent.is_dir():
+            raise CartpoleError(f"--record {out}: parent directory {out.parent} does not exist")
+        if "plant" not in self.nodes or "plant" in self.commands:
+            raise CartpoleError("--record needs the plant started here (it is held until the recorder listens)")
+
+    def recorder_argv(self) -> list[str]:
+        spec = self.record
+        assert spec is not None and self._record_ready is not None
+        wait_for = [t for short in self.nodes for t in self._loop_topics(short)]
+        return [
+            self.python, "-m", "cartpole_ros.cli", "record", "-o", str(spec.output), "--storage", spec.storage,
+            "--wait-for", ",".join(wait_for), "--ready-when", "matched", "--ready-file", str(self._record_ready),
+            "--subscribe", f"{TOPIC_REFERENCE},{TOPIC_DIAGNOSTICS}", "--depth", str(RECORD_SUBSCRIBER_DEPTH),
+            *spec.extra_args,
+        ]
+
+    def params_document(self) -> dict:
+        """The parameter file of this run: the file, plus each node's ``-p`` overrides in its section."""
+        doc = yaml.safe_load(Path(self.params).read_text()) if self.params is not None else {}
+        for short in self.nodes:
+            section = doc.setdefault(node_name(short), {}).setdefault("ros__parameters", {})
+            for key, value in self.overrides(short, plumbing=False).items():
+                *parents, leaf = key.split(".")
+                target = section
+                for part in parents:
+                    target = target.setdefault(part, {})
+                target[leaf] = list(value) if isinstance(value, tuple) else value
+        return doc
+
+    def write_params(self, path: Path) -> Path:
+        over = {node_name(s): self.overrides(s, plumbing=False) for s in self.nodes}
+        over = {k: v for k, v in over.items() if v}
+        remaps = {node_name(k): v for k, v in self.remaps.items() if v}
+        header = (f"# The parameters of this recorded run, written by `cartpole launch --record`:\n"
+                  f"# {self.params}\n"
+                  + (f"# plus the -p overrides (in each node's section): {over}\n" if over else "")
+                  + (f"# topic remaps (not parameters; not applied by this file): {remaps}\n" if remaps else "")
+                  + "# (cartpole analyze / plot / reestimate read this file beside the bag)\n")
+        # Node sections first, /** last, as in config/gains.yaml (see gains.py).
+        doc = self.params_document()
+        ordered = {k: doc[k] for k in doc if k != "/**"}
+        if "/**" in doc:
+            ordered["/**"] = doc["/**"]
+        path.write_text(header + yaml.safe_dump(ordered, sort_keys=False, width=120))
+        return path
+
+    def _start_recording(self) -> None:
+        """Recorder + paused plant started: wait for both sides to match, write params.yaml, release."""
+        spec = self.record
+        assert spec is not None and self.client is not None and self._record_ready is not None
+        recorder = next(c for c in self.children if c.name == "recorder")
+        deadline = time.monotonic() + spec.ready_timeout
+        while not self._record_ready.exists():
+            self._record_check(recorder, deadline, "the recorder's subscriptions did not match every loop publisher")
+            time.sleep(0.02)
+        self.write_params(spec.output / "params.yaml")
+        want = {node_name(s): self._loop_topics(s) for s in self.nodes}
+        self.client.watch_writers(want)
+        while not self.client.writers_matched():
+            self._record_check(recorder, deadline,
+                               "the loop publishers did not report every subscriber matched "
+                               f"({self.client.writer_report()})")
+            time.sleep(0.02)
+        self.client.set_parameter("plant_node", "paused", False)
+        while not self.client.parameter_done():
+            self._record_check(recorder, deadline, "the plant did not answer paused:=false")
+            time.sleep(0.02)
+        ok, reason = self.client.parameter_result()
+        if not ok:
+            raise CartpoleError(f"--record: could not release the plant: {reason}")
+        n = sum(len(t) for t in want.values())
+        self.log(f"recorder subscribed and matched on {n} loop topics, every publisher matched it: "
+                 f"plant released; params written to {spec.output / 'params.yaml'}")
+
+    def _record_check(self, recorder: Child, deadline: float, what: str) -> None:
+        dead = self.poll()
+        if dead is not None:
+            raise CartpoleError(f"--record: {dead.name} exited with status {_status(dead.returncode)} "
+                                "before the plant was released")
+        if self._stop_requested is not None:
+            raise CartpoleError(f"--record: {self._stop_requested} before the plant was released")
+        if self.client is not None and self.client.error:
+            raise CartpoleError(f"--record: graph client failed: {self.client.error}")
+        if time.monotonic() > deadline:
+            raise CartpoleError(f"--record: after {self.record.ready_timeout:g} s {what}")
+
+    def _finish_recording(self) -> None:
+        """After the recorder stopped: check the bag was closed; per-topic counts from metadata.yaml."""
+        spec = self.record
+        if spec is None or self._record_finished or not any(c.name == "recorder" for c in self.children):
+            return
+        self._record_finished = True
+        if self._record_ready is not None:
+            self._record_ready.unlink(missing_ok=True)
+        meta = spec.output / "metadata.yaml"
+        try:
+            info = (yaml.safe_load(meta.read_text()) or {})["rosbag2_bagfile_information"]
+            counts = {t["topic_metadata"]["name"]: int(t["message_count"]) for t in info["topics_with_message_count"]}
+        except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
+            self.log(f"bag {spec.output} was not closed cleanly ({type(exc).__name__}: {exc}); "
+                     f"try `cartpole record --recover {spec.output}`")
+            if self.failed is None:
+                self.failed = "the bag was not closed cleanly"
+            return
+        self.bag_counts = dict(sorted(counts.items()))
+        self.log(f"bag {spec.output} closed ({spec.storage}): {sum(counts.values())} messages: "
+                 + ", ".join(f"{t} {n}" for t, n in self.bag_counts.items()))
 
     # -- output --------------------------------------------------------------
     def log(self, text: str) -> None:
@@ -393,11 +598,22 @@ class Launcher:
                 self._spawn(extra.name, list(extra.argv), extra.essential)
                 if extra.ready_file:
                     self._wait_ready(extra)
+            if self.record is not None:
+                fd, ready = tempfile.mkstemp(prefix="cartpole_record_ready_", suffix=".json")
+                os.close(fd)
+                self._record_ready = Path(ready)
+                self._record_ready.unlink()
+                self._spawn("recorder", self.recorder_argv(), True)
             if self._want_client:
                 self.client = GraphClient(self.env, self.reference_steps, log=self.log, lockstep=self.lockstep,
-                                          reference=self._initial_reference())
+                                          reference=self._initial_reference(),
+                                          diagnostics=self.record is not None)
                 self.client.start()
-            if self._gated():
+            if self.record is not None:
+                for short in self.nodes:
+                    self._spawn(node_name(short), self.node_argv(short), True)
+                self._start_recording()
+            elif self._gated():
                 # plant + controller -> (client receives samples and sees the controller's
                 # voltage_cmd publisher) -> observer: the plant holds its initial state
                 # until the first command, which needs an estimate, so the client sees
@@ -419,7 +635,7 @@ class Launcher:
     def _gated(self) -> bool:
         """Real time with a graph client and the whole graph here: start in a gated order."""
         return (self.client is not None and not self.lockstep and set(self.nodes) == set(NODES)
-                and not self.commands)
+                and not self.commands and self.record is None)
 
     def _wait_for(self, predicate, what: str, timeout: float = 30.0) -> None:
         deadline = time.monotonic() + timeout
@@ -507,6 +723,8 @@ class Launcher:
                     break
                 if self.duration is not None and self.elapsed() >= self.duration - 1e-6:
                     self.log(f"duration {self.duration:g} s reached: stopping the nodes")
+                    if self.record is not None:
+                        time.sleep(0.3)  # the last messages in flight reach the recorder
                     break
                 if (self.client is not None and self.client.t0 is None and self._started_at is not None
                         and time.monotonic() - self._started_at > self.loop_timeout):
@@ -567,6 +785,10 @@ class Launcher:
             _killpg(child.proc.pid, signal.SIGKILL)  # whatever a node left in its group
             if child.reader is not None:
                 child.reader.join(timeout=2.0)
+        if self.record is not None and not self._record_finished:
+            self._finish_recording()
+            if self.bag_counts is None and any(c.name == "recorder" for c in self.children):
+                clean = False
         return clean
 
     def _stop_group(self, group: list[Child]) -> bool:
@@ -671,8 +893,16 @@ class GraphClient:
     """
 
     def __init__(self, env: Mapping[str, str], steps: Sequence[ReferenceStep] = (), log=print,
-                 lockstep: bool = False, reference: float = 0.0, node_name_: str = "cartpole_launcher"):
+                 lockstep: bool = False, reference: float = 0.0, node_name_: str = "cartpole_launcher",
+                 diagnostics: bool = False):
         self.env = env
+        self.diagnostics = diagnostics  # follow /diagnostics: the nodes' matched-subscriber counts
+        self._writer_counts: dict[str, dict[str, int]] = {}  # node -> topic -> matched subscribers
+        self._writers_wanted: dict[str, tuple[str, ...]] | None = None
+        self._writers_ok = False
+        self._writer_report = "no /diagnostics yet"
+        self._param_request: tuple[str, str, object] | None = None
+        self._param_result: tuple[bool, str] | None = None
         self.steps = sorted(steps, key=lambda s: s.at)
         self.log = log
         self.lockstep = lockstep
@@ -748,6 +978,17 @@ class GraphClient:
             node.create_subscription(Float64, TOPIC_REFERENCE, self._on_ref, qos)
             if self.lockstep:
                 node.create_subscription(Clock, "/clock", self._on_clock, qos)
+            if self.diagnostics:
+                from diagnostic_msgs.msg import DiagnosticArray
+
+                node.create_subscription(DiagnosticArray, TOPIC_DIAGNOSTICS, self._on_diagnostics, qos)
+            param_client = None
+            if self.diagnostics:  # created before the executor takes the node: it serves the response
+                from rcl_interfaces.srv import SetParameters
+
+                param_client = node.create_client(SetParameters, "/plant_node/set_parameters")
+            param_future = None
+            next_writer_check = 0.0
             try:  # ~3x cheaper per message than SingleThreadedExecutor; always with a timeout
                 from rclpy.experimental import EventsExecutor
 
@@ -757,7 +998,17 @@ class GraphClient:
             executor.add_node(node)
             self._ready.set()
             while not self._stop.is_set():
-                executor.spin_once(timeout_sec=0.05)
+                executor.spin_once(timeout_sec=0.01 if self._writers_wanted is not None else 0.05)
+                if self._writers_wanted is not None and not self._writers_ok and time.monotonic() >= next_writer_check:
+                    next_writer_check = time.monotonic() + 0.05
+                    self._check_writers(node)
+                if self._param_request is not None and self._param_result is None:
+                    if param_client is None:
+                        self._param_result = (False, "no parameter client (graph client made without diagnostics)")
+                    elif param_future is None and param_client.service_is_ready():
+                        param_future = param_client.call_async(self._param_message())
+                    if param_future is not None and param_future.done():
+                        self._param_result = self._param_outcome(param_future)
                 self._maybe_publish()
                 if not self.command_publishers:
                     self.command_publishers = node.count_publishers(TOPIC_VOLTAGE)
@@ -768,6 +1019,79 @@ class GraphClient:
             if node is not None:
                 node.destroy_node()
             ctx.try_shutdown()
+
+    # -- recording support (executor thread) -----------------------------------
+    def watch_writers(self, wanted: Mapping[str, Sequence[str]]) -> None:
+        """Follow the matched-subscriber counts of these loop publishers ({node: topics})."""
+        self._writers_ok = False
+        self._writers_wanted = {k: tuple(v) for k, v in wanted.items()}
+
+    def writers_matched(self) -> bool:
+        """Every watched publisher reported (on /diagnostics) at least as many matched
+        subscribers as this client sees subscriptions of its topic in the graph."""
+        return self._writers_ok
+
+    def writer_report(self) -> str:
+        return self._writer_report
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            name = status.name.removeprefix("cartpole_ros: ")
+            counts = {}
+            for kv in status.values:
+                if kv.key.startswith("subscribers "):
+                    try:
+                        counts[kv.key.removeprefix("subscribers ")] = int(float(kv.value))
+                    except ValueError:
+                        pass
+            if counts:
+                self._writer_counts[name] = counts
+
+    def _check_writers(self, node) -> None:
+        missing = []
+        for name, topics_ in (self._writers_wanted or {}).items():
+            reported = self._writer_counts.get(name)
+            for topic in topics_:
+                visible = node.count_subscribers(topic)
+                have = None if reported is None else reported.get(topic)
+                if have is None or visible == 0 or have < visible:
+                    missing.append(f"{name} {topic}: {'?' if have is None else have} of {visible}")
+        self._writers_ok = not missing
+        self._writer_report = "; ".join(missing) if missing else "all matched"
+
+    def set_parameter(self, node: str, name: str, value) -> None:
+        """Ask ``node`` to set one parameter (SetParameters service); see parameter_done().
+        Only ``plant_node`` (the client is made before the executor spins)."""
+        if node != "plant_node":
+            raise ValueError("set_parameter: only plant_node")
+        self._param_result = None
+        self._param_request = (node, name, value)
+
+    def parameter_done(self) -> bool:
+        return self._param_result is not None
+
+    def parameter_result(self) -> tuple[bool, str]:
+        return self._param_result or (False, "no answer")
+
+    def _param_message(self):
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        _, name, value = self._param_request
+        req = SetParameters.Request()
+        req.parameters = [Parameter(name, value=value).to_parameter_msg()]
+        return req
+
+    @staticmethod
+    def _param_outcome(future) -> tuple[bool, str]:
+        try:
+            res = future.result()
+        except Exception as exc:  # noqa: BLE001 - reported to the launcher
+            return False, f"{type(exc).__name__}: {exc}"
+        if res is None or not res.results:
+            return False, "empty answer"
+        r = res.results[0]
+        return bool(r.successful), r.reason
 
     # -- callbacks (executor thread) -----------------------------------------
     @staticmethod

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import os
 import signal
 import threading
 from types import FrameType
@@ -35,6 +36,27 @@ def message_class(msgtype: str) -> type | None:
         return None
     cls = getattr(module, parts[2], None)
     return cls if isinstance(cls, type) else None
+
+
+DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+DOMAIN_ENV = "ROS_DOMAIN_ID"
+
+
+def ros_environment(env: "os._Environ[str] | dict[str, str] | None" = None) -> str:
+    """Apply the project's discovery default and describe where this process will look.
+
+    ``cartpole launch`` (and every graph tool of the project) runs its nodes with
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless the caller sets it; the
+    recorder and the player must do the same *before* ``rclpy.init``, or a
+    recorder started from a shell without the variable would not use the
+    launched graph's discovery settings.  Returns e.g.
+    ``"ROS_DOMAIN_ID=53, discovery LOCALHOST"`` for the start-up line, so a
+    recorder on another domain than the graph is visible at once.
+    """
+    env = os.environ if env is None else env
+    env.setdefault(DISCOVERY_ENV, "LOCALHOST")
+    domain = env.get(DOMAIN_ENV, "").strip() or "0 (unset)"
+    return f"{DOMAIN_ENV}={domain}, discovery {env[DISCOVERY_ENV]}"
 
 
 class StopFlag:

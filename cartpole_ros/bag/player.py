@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from cartpole_ros.bag.reader import BagReader, open_bag
-from cartpole_ros.bag.common import StopFlag, message_class, normalize_topic
+from cartpole_ros.bag.common import StopFlag, message_class, normalize_topic, ros_environment
 from cartpole_ros.errors import CartpoleError
 
 CLOCK_TOPIC = "/clock"
@@ -159,6 +159,7 @@ def run_player(options: PlayOptions, out: TextIO = sys.stdout, err: TextIO = sys
     from cartpole_ros.bag import qos as qosmod
 
     bag, remaps = _validate(options)
+    where = ros_environment()  # before rclpy.init: the same discovery default as `cartpole launch`
     with bag, StopFlag() as stop:
         context = Context()
         rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -185,7 +186,7 @@ def run_player(options: PlayOptions, out: TextIO = sys.stdout, err: TextIO = sys
                 print(
                     "cartpole play: "
                     + ("subscribers matched" if matched else f"no subscriber matched in {options.wait:g} s")
-                    + "; playing",
+                    + f"; playing on {where}",
                     file=err,
                     flush=True,
                 )

@@ -21,6 +21,11 @@
   ``flush_period`` bounds both memory and what a SIGKILL can lose.
 * Stop: SIGINT/SIGTERM (or ``duration``): a last take of everything received,
   then the bag is closed (MCAP summary + metadata.yaml).
+* Discovery: ``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to ``LOCALHOST``, as for
+  ``cartpole launch``; the start-up line names the domain and the range, and a
+  recorder that has found no publisher of any selected topic after
+  ``discovery_warning_s`` says so (with the domain), as it does at the end when
+  nothing was recorded -- the usual cause is a graph on another ``ROS_DOMAIN_ID``.
 """
 
 from __future__ import annotations
@@ -43,7 +48,7 @@ from rosbags.interfaces import Connection, Qos, QosReliability
 from rosbags.rosbag2 import Writer
 
 from cartpole_ros.bag import qos as qosmod
-from cartpole_ros.bag.common import StopFlag, message_class, normalize_topic
+from cartpole_ros.bag.common import StopFlag, message_class, normalize_topic, ros_environment
 from cartpole_ros.bag.format import jazzy_typestore, one_line
 from cartpole_ros.bag.writer import checkpoint, open_writer
 from cartpole_ros.errors import CartpoleError
@@ -70,6 +75,7 @@ class RecordOptions:
     storage: str = "mcap"
     topics: tuple[str, ...] = ()  # empty: the default selection
     wait_for: tuple[str, ...] = ()  # "TOPIC" or "TOPIC:TYPE"
+    early: tuple[str, ...] = ()  # subscribed at start like wait_for, but not needed for the ready file
     ready_file: Path | None = None
     ready_when: str = "subscribed"  # or "matched": every --wait-for topic has a matched publisher
     duration: float | None = None  # stop after this many seconds
@@ -77,6 +83,7 @@ class RecordOptions:
     flush_period: float = 1.0
     poll_period: float = 0.01
     depth: int = 1000
+    discovery_warning_s: float = 5.0  # warn when no publisher of a selected topic was found by then
 
 
 def parse_wait_for(items: Iterable[str]) -> dict[str, str | None]:
@@ -133,16 +140,18 @@ class Recorder:
         self.log = log
         self.explicit = tuple(normalize_topic(t) for t in options.topics)
         self.wait_for = parse_wait_for(options.wait_for)
+        self.early = {k: v for k, v in parse_wait_for(options.early).items() if k not in self.wait_for}
         self.typestore = jazzy_typestore()
         self.topics: dict[str, _Topic] = {}
         self.total = 0
-        for name, msgtype in self.wait_for.items():
+        self.publishers_found = False  # any selected topic has had a publisher (discovery works)
+        for name, msgtype in {**self.wait_for, **self.early}.items():
             if msgtype is not None:
                 self._subscribe(name, msgtype, None)
 
     # -- selection ---------------------------------------------------------
     def selected(self, name: str) -> bool:
-        if name in self.wait_for:
+        if name in self.wait_for or name in self.early:
             return True
         if self.explicit:
             return name in self.explicit
@@ -225,6 +234,8 @@ class Recorder:
         """'matched TOPIC: N publisher(s)' on stderr whenever a count changes."""
         for rec in self.topics.values():
             matched = rec.subscription.get_publisher_count()
+            if matched:
+                self.publishers_found = True
             if matched != rec.matched:
                 rec.matched = matched
                 self.log.info(f"matched {rec.name}: {matched} publisher(s)")
@@ -277,6 +288,18 @@ class Recorder:
     def counts(self) -> dict[str, int]:
         return {name: rec.count for name, rec in sorted(self.topics.items())}
 
+    def graph_hint(self, where: str) -> str:
+        """What this recorder sees of the graph, for the 'nothing found' warnings."""
+        try:
+            me = self.node.get_name()
+            nodes = sorted(n for n in self.node.get_node_names() if n != me)
+        except Exception:  # noqa: BLE001 - only a hint
+            nodes = []
+        seen = ", ".join(nodes[:8]) + (" ..." if len(nodes) > 8 else "") if nodes else "none"
+        return (f"on {where}; other nodes visible: {seen}. Is the graph on the same ROS_DOMAIN_ID "
+                "and ROS_AUTOMATIC_DISCOVERY_RANGE? (`cartpole launch --record DIR` records with the "
+                "graph's own environment)")
+
 
 def _write_ready_file(path: Path, recorder: Recorder) -> None:
     tmp = path.with_name(path.name + ".tmp")
@@ -300,11 +323,14 @@ def _check(options: RecordOptions) -> None:
         raise CartpoleError(f"--duration must be positive, not {options.duration}")
     if options.ready_when not in ("subscribed", "matched"):
         raise CartpoleError(f"--ready-when must be subscribed or matched, not {options.ready_when!r}")
+    if options.discovery_warning_s <= 0:
+        raise CartpoleError("discovery_warning_s must be positive")
     if options.ready_file is not None and not options.wait_for:
         raise CartpoleError("--ready-file needs --wait-for TOPIC,... (what to be ready for)")
     for name in options.topics:
         normalize_topic(name)
     parse_wait_for(options.wait_for)
+    parse_wait_for(options.early)
 
 
 def run_recorder(
@@ -312,6 +338,7 @@ def run_recorder(
 ) -> dict[str, int]:
     """Record until SIGINT/SIGTERM (or ``options.duration``); returns per-topic counts."""
     _check(options)
+    where = ros_environment()  # before rclpy.init: the same discovery default as `cartpole launch`
     log = _Log(err)
     if options.ready_file is not None and options.ready_file.exists():
         options.ready_file.unlink()
@@ -326,9 +353,13 @@ def run_recorder(
             )
             try:
                 recorder = Recorder(node, writer, options, log)
-                log.info(f"recording to {options.output} ({options.storage})")
-                _loop(recorder, writer, options, stop.event, log)
+                log.info(f"recording to {options.output} ({options.storage}) on {where}")
+                _loop(recorder, writer, options, stop.event, log, where)
                 recorder.finish()
+                if recorder.total == 0:
+                    log.info("warning: no messages recorded"
+                             + ("" if recorder.publishers_found else
+                                " (no publisher of a recorded topic was ever found) " + recorder.graph_hint(where)))
             finally:
                 node.destroy_node()
         except BaseException as exc:
@@ -361,8 +392,10 @@ def _loop(
     options: RecordOptions,
     stop: threading.Event,
     log: _Log,
+    where: str = "",
 ) -> None:
     now = time.monotonic()
+    warn_at = now + options.discovery_warning_s
     deadline = now + options.duration if options.duration is not None else None
     next_scan = now
     next_flush = now + options.flush_period
@@ -376,9 +409,15 @@ def _loop(
             assert options.ready_file is not None
             _write_ready_file(options.ready_file, recorder)
             ready_written = True
-            log.info(f"ready: subscribed to {', '.join(recorder.wait_for)}")
+            how = "subscribed and matched" if options.ready_when == "matched" else "subscribed"
+            log.info(f"ready: {how}: {', '.join(recorder.wait_for)}")
         recorder.poll()
         recorder.log_matches()
+        if warn_at is not None and now >= warn_at:
+            warn_at = None
+            if not recorder.publishers_found:
+                log.info(f"warning: no publisher of a recorded topic found after "
+                         f"{options.discovery_warning_s:g} s " + recorder.graph_hint(where))
         if now >= next_flush:
             checkpoint(writer)
             next_flush = now + options.flush_period

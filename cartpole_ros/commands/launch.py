@@ -34,6 +34,9 @@ def add_launch_arguments(p: argparse.ArgumentParser, duration_default: float | N
                    "1.9 vs 2.9 ms, late commands 0.8 vs 2.0 %%, 13 %% less CPU than unpinned; medians of 10 runs each)")
     p.add_argument("-p", "--param", metavar="NODE:NAME:=VALUE", action="append", default=[],
                    help="extra parameter for one node, e.g. plant:initial_state:=[0.0,0.05,0.0,0.0] (repeatable)")
+    p.add_argument("--remap", metavar="NODE:FROM:=TO", action="append", default=[],
+                   help="remap a topic of one node, e.g. controller:/cartpole/state_estimate:=/cartpole/true_state "
+                   "(state feedback from the simulator's true state, without the observer in the loop; repeatable)")
     p.add_argument("--grace", metavar="S", type=float, default=5.0,
                    help="seconds a node gets to exit after SIGINT before it is killed (default %(default)s)")
 
@@ -52,6 +55,13 @@ def register(sub) -> None:
                    help="watch the topics and print a summary at the end (final error, max |theta|, max |u|, "
                    "latency); exit 1 if the pendulum was not held up (max |theta| >= 0.35 rad)")
     p.add_argument("--json", action="store_true", help="with --summary: print the summary as one JSON line")
+    p.add_argument("--record", metavar="DIR",
+                   help="record the run into the new bag directory DIR (cartpole record): the plant is held "
+                   "(paused) until the recorder is subscribed and matched on every loop topic and every loop "
+                   "publisher has matched it, so no first message is lost; the parameter file used (with the -p "
+                   "overrides) is written to DIR/params.yaml; the bag is closed at the end (docs/bags.md)")
+    p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap",
+                   help="with --record: storage of the bag (default %(default)s)")
     p.set_defaults(func=run)
 
 
@@ -84,6 +94,23 @@ def parse_param_overrides(items) -> dict:
     return out
 
 
+def parse_remaps(items) -> dict:
+    """['controller:/a:=/b'] -> {'controller': {'/a': '/b'}}."""
+    from cartpole_ros.errors import CartpoleError
+    from cartpole_ros.launcher import parse_nodes
+
+    out: dict = {}
+    for item in items:
+        node, sep, rest = item.partition(":")
+        src, sep2, dst = rest.partition(":=")
+        if not (sep and sep2 and src and dst):
+            raise CartpoleError(f"--remap {item!r}: expected NODE:FROM:=TO, e.g. "
+                                "controller:/cartpole/state_estimate:=/cartpole/true_state")
+        (short,) = parse_nodes(node)
+        out.setdefault(short, {})[src] = dst
+    return out
+
+
 def launcher_from_args(args: argparse.Namespace, monitor: bool = False) -> Launcher:
     return Launcher(
         params=args.params,
@@ -95,6 +122,9 @@ def launcher_from_args(args: argparse.Namespace, monitor: bool = False) -> Launc
         cpu_affinity=args.cpu_affinity,
         grace=args.grace,
         monitor=monitor,
+        remaps=parse_remaps(getattr(args, "remap", [])),
+        record=getattr(args, "record", None),
+        storage=getattr(args, "storage", "mcap"),
     )
 
 

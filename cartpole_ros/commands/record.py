@@ -33,6 +33,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "subscription is made before any publisher exists",
     )
     parser.add_argument(
+        "--subscribe",
+        action="append",
+        default=[],
+        metavar="TOPIC[:TYPE],...",
+        help="also subscribe to these topics at start-up, before any publisher exists (like --wait-for), "
+        "without making --ready-file wait for them (e.g. /cartpole/reference, which may never get a publisher)",
+    )
+    parser.add_argument(
         "--ready-file", type=Path, metavar="PATH", help="file written (JSON) once the --wait-for topics are subscribed"
     )
     parser.add_argument(
@@ -76,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
         storage=args.storage,
         topics=tuple(args.topics),
         wait_for=_split(args.wait_for),
+        early=_split(args.subscribe),
         ready_file=args.ready_file,
         ready_when=args.ready_when,
         duration=args.duration,

@@ -80,7 +80,9 @@ def plant_params() -> list[Param]:
         Param("lockstep_timeout_s", "double",
               "lockstep: wall seconds to wait for the command answering a sample before advancing "
               "without it (counted)", lo=1e-3, hi=3600.0, default=1.0),
-        Param("paused", "bool", "lockstep: do not take the next sample while true", default=False),
+        Param("paused", "bool", "do not take the next sample while true (lockstep: the loop waits; real time: "
+              "no sample is taken -- a start gate, e.g. until a recorder listens; plant time runs on once "
+              "started)", default=False),
         Param("duration_s", "double",
               "stop sampling after this much plant time (s; simulated time in lockstep); 0 = run until stopped",
               read_only=True, lo=0.0, hi=1e9, default=0.0),
@@ -279,6 +281,8 @@ class PlantNode(NodeMixin, Node):
         self._check_end_stop()
 
     def _on_sample(self) -> None:
+        if self.params["paused"]:
+            return  # start gate (launch --record): nothing is sampled or published
         t_cb = time.perf_counter_ns()
         now = time.time_ns()
         if self._t0 is None and not self._hold:

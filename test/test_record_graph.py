@@ -1,0 +1,310 @@
+"""Recording the real graph (issue 4), checked from outside.
+
+1. Regression (a recorder beside `cartpole launch` got 0 messages): the cause was
+   a recorder on other discovery settings than the launched graph -- `cartpole
+   launch` defaults ROS_AUTOMATIC_DISCOVERY_RANGE to LOCALHOST, `cartpole record`
+   did not, and a recorder on another ROS_DOMAIN_ID than the graph wrote an empty
+   bag without a word.  Now the recorder (and the player) apply the same default,
+   name the domain and range on start-up, and warn when no publisher is found.
+   Tested: `cartpole record` beside a real `cartpole launch` records every loop
+   topic; a recorder on an empty domain warns (after 5 s and at the end).
+2. `cartpole launch --duration 15 --record DIR` in real time, watched by an
+   independent subscriber (plain rclpy in its own process: this file run as a
+   script, no cartpole_ros import); the bag is read with the independent MCAP
+   readers (`mcap` + `mcap_ros2`, not rosbags, not the project's code): >= 99 % of
+   what the subscriber saw, per topic, finite values; `cartpole analyze --json`
+   has the metric keys; `cartpole play DIR` watched from outside (the plant gone)
+   delivers >= 98 % of the bag's /cartpole/joint_states.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+LOOP_TOPICS = ("/cartpole/joint_states", "/cartpole/true_state", "/cartpole/state_estimate",
+               "/cartpole/voltage_cmd")
+
+
+# --------------------------------------------------------------------------- the outside watcher
+def watch_main(argv: list[str]) -> int:
+    """``python test/test_record_graph.py --watch OUT.json [TOPIC ...]``: count until SIGINT.
+
+    Plain rclpy and standard messages only.  Prints ``ready`` once subscribed;
+    writes {"counts": {topic: n}, "nonfinite": {topic: n}} to OUT.json on SIGUSR1
+    (a snapshot; it goes on) and on SIGINT (then exits).
+    """
+    out = Path(argv[0])
+    topics = argv[1:] or list(LOOP_TOPICS)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import JointState
+
+    stop = {"flag": False, "snapshot": False}
+    signal.signal(signal.SIGINT, lambda *_: stop.update(flag=True))
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(flag=True))
+    signal.signal(signal.SIGUSR1, lambda *_: stop.update(snapshot=True))
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node(f"outside_watcher_{os.getpid()}")
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+    counts = {t: 0 for t in topics}
+    nonfinite = {t: 0 for t in topics}
+
+    def write() -> None:
+        tmp = out.with_name(out.name + ".tmp")
+        tmp.write_text(json.dumps({"counts": counts, "nonfinite": nonfinite}))
+        os.replace(tmp, out)
+
+    def callback(topic):
+        def on_msg(msg):
+            counts[topic] += 1
+            values = list(msg.position) + list(msg.velocity) + list(msg.effort)
+            if not values or not all(math.isfinite(v) for v in values):
+                nonfinite[topic] += 1
+        return on_msg
+
+    for t in topics:
+        node.create_subscription(JointState, t, callback(t), qos)
+    try:
+        from rclpy.experimental import EventsExecutor
+
+        executor = EventsExecutor()
+    except ImportError:  # pragma: no cover
+        from rclpy.executors import SingleThreadedExecutor
+
+        executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    print("ready", flush=True)
+    while not stop["flag"]:
+        executor.spin_once(timeout_sec=0.05)
+        if stop["snapshot"]:
+            stop["snapshot"] = False
+            write()
+    for _ in range(20):  # what is still queued
+        executor.spin_once(timeout_sec=0.01)
+    write()
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__" and len(sys.argv) > 1 and sys.argv[1] == "--watch":
+    sys.exit(watch_main(sys.argv[2:]))
+
+
+# --------------------------------------------------------------------------- the tests
+import pytest  # noqa: E402
+
+from rosgraph import REPO, PYTHON, processes, ros_env, start, stop, unique_domain_id, wait_until  # noqa: E402
+
+pytestmark = pytest.mark.slow
+CARTPOLE = [PYTHON, "-m", "cartpole_ros.cli"]
+
+
+def _why(out: str) -> str:
+    """A failed launch: the [launch] lines and every line of a node that exited badly."""
+    lines = out.splitlines()
+    bad = {ln.split("[launch] ", 1)[1].split()[0] for ln in lines if "[launch]" in ln and "exited with status" in ln}
+    keep = [ln for ln in lines if ln.startswith("[launch]") or any(ln.startswith(f"[{b}]") for b in bad)]
+    return "\n".join(keep[-200:])
+
+
+def _watcher(env, out: Path, *topics: str) -> subprocess.Popen:
+    proc = start([PYTHON, str(Path(__file__).resolve()), "--watch", str(out), *topics], env)
+    line = proc.stdout.readline()
+    assert line.strip() == "ready", f"watcher did not start: {line!r}"
+    return proc
+
+
+def _end_watcher(proc: subprocess.Popen, out: Path) -> dict:
+    time.sleep(0.5)  # the last messages in flight
+    stop(proc, grace=10.0)
+    assert out.is_file(), f"watcher wrote no result ({proc.returncode})"
+    return json.loads(out.read_text())
+
+
+def _snapshot(proc: subprocess.Popen, out: Path) -> dict:
+    time.sleep(0.5)  # the last messages in flight
+    out.unlink(missing_ok=True)
+    os.kill(proc.pid, signal.SIGUSR1)
+    wait_until(out.is_file, 10.0, what="the watcher's snapshot")
+    return json.loads(out.read_text())
+
+
+def _mcap_read(bagdir: Path) -> tuple[dict[str, int], dict[str, int]]:
+    """Per-topic counts and non-finite counts with the independent MCAP readers."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    files = sorted(bagdir.glob("*.mcap"))
+    assert len(files) == 1, files
+    counts: dict[str, int] = {}
+    nonfinite: dict[str, int] = {}
+    with files[0].open("rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _schema, channel, _message, msg in reader.iter_decoded_messages():
+            topic = channel.topic
+            counts[topic] = counts.get(topic, 0) + 1
+            if topic in LOOP_TOPICS:
+                values = list(msg.position) + list(msg.velocity) + list(msg.effort)
+                if not values or not all(math.isfinite(v) for v in values):
+                    nonfinite[topic] = nonfinite.get(topic, 0) + 1
+            elif topic == "/cartpole/reference" and not math.isfinite(msg.data):
+                nonfinite[topic] = nonfinite.get(topic, 0) + 1
+    return counts, nonfinite
+
+
+def test_ros_environment_defaults_to_localhost() -> None:
+    from cartpole_ros.bag.common import ros_environment
+
+    env: dict[str, str] = {}
+    assert ros_environment(env) == "ROS_DOMAIN_ID=0 (unset), discovery LOCALHOST"
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    env = {"ROS_DOMAIN_ID": "57", "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    assert ros_environment(env) == "ROS_DOMAIN_ID=57, discovery LOCALHOST"
+
+
+def test_record_beside_launch(tmp_path: Path) -> None:
+    """`cartpole record` beside a real `cartpole launch` records every loop topic; a
+    recorder on another (empty) domain says so instead of writing an empty bag silently."""
+    domain, other = unique_domain_id(), unique_domain_id()
+    env, env_other = ros_env(domain), ros_env(other)
+    bag, empty = tmp_path / "bag", tmp_path / "empty"
+    with processes() as procs:
+        rec = start([*CARTPOLE, "record", "-o", str(bag)], env, stderr=subprocess.PIPE)
+        procs.append(rec)
+        lonely = start([*CARTPOLE, "record", "-o", str(empty), "--duration", "6.5"], env_other,
+                       stderr=subprocess.PIPE)
+        procs.append(lonely)
+        # --summary: the duration counts from the loop closing (a slow start does not eat it)
+        launch = start([*CARTPOLE, "launch", "--duration", "4", "--summary"], env)
+        procs.append(launch)
+        launch_out, _ = launch.communicate(timeout=60)
+        assert launch.returncode == 0, _why(launch_out)
+        time.sleep(0.5)
+        stop(rec, grace=10.0)
+        rec_out, rec_err = rec.communicate(timeout=10)
+        lonely_out, lonely_err = lonely.communicate(timeout=30)
+    assert rec.returncode == 0, rec_err
+    assert f"on ROS_DOMAIN_ID={domain}, discovery LOCALHOST" in rec_err
+    counts, nonfinite = _mcap_read(bag)
+    for topic in LOOP_TOPICS:
+        assert counts.get(topic, 0) > 1000, (topic, counts, rec_err)
+    assert not nonfinite
+    # the recorder on the empty domain: a warning naming its domain, and at the end
+    assert lonely.returncode == 0, lonely_err
+    assert f"no publisher of a recorded topic found after 5 s on ROS_DOMAIN_ID={other}" in lonely_err
+    assert "warning: no messages recorded" in lonely_err
+    assert "recorded 0 messages" in lonely_out
+
+
+def test_launch_record_checked_from_outside(tmp_path: Path) -> None:
+    domain = unique_domain_id()
+    env = ros_env(domain)
+    bag = tmp_path / "run"
+    seen_path = tmp_path / "seen.json"
+    with processes() as procs:
+        # one outside watcher for both halves: the run, then the replay
+        watcher = _watcher(env, seen_path)
+        procs.append(watcher)
+        t0 = time.monotonic()
+        launch = start([*CARTPOLE, "launch", "--duration", "15", "--record", str(bag)], env)
+        procs.append(launch)
+        out, _ = launch.communicate(timeout=90)
+        launch_s = time.monotonic() - t0
+        assert launch.returncode == 0, _why(out)
+        seen = _snapshot(watcher, seen_path)
+        counts, nonfinite = _mcap_read(bag)
+        # replay with the plant gone, watched by the same outside subscriber
+        t0 = time.monotonic()
+        play = start([*CARTPOLE, "play", str(bag)], env)
+        procs.append(play)
+        play_out, _ = play.communicate(timeout=60)
+        play_s = time.monotonic() - t0
+        assert play.returncode == 0, play_out
+        after = _end_watcher(watcher, seen_path)
+    assert "plant released" in out
+    assert (bag / "metadata.yaml").is_file() and (bag / "params.yaml").is_file()
+    assert f"[launch] bag {bag} closed (mcap)" in out
+
+    report = {t: (counts.get(t, 0), seen["counts"][t]) for t in LOOP_TOPICS}
+    print(f"launch --duration 15 --record: {launch_s:.1f} s wall; bag vs outside subscriber: {report}")
+    for topic, (in_bag, outside) in report.items():
+        assert outside > 5000, (topic, report)  # 15 s at 500 Hz = 7500
+        assert in_bag >= 0.99 * outside, (topic, report)
+    assert not nonfinite and not any(seen["nonfinite"].values()), (nonfinite, seen["nonfinite"])
+
+    res = subprocess.run([*CARTPOLE, "analyze", str(bag), "--json"], env=env, cwd=REPO, capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    metrics = json.loads(res.stdout)
+    for key in ("settling_time_s", "overshoot_pct", "steady_state_error_m", "max_abs_theta_rad",
+                "max_abs_voltage_v"):
+        assert key in metrics, key
+    assert metrics["params"].endswith("params.yaml")
+    assert 0 < metrics["max_abs_theta_rad"] < 0.1 and 0 < metrics["max_abs_voltage_v"] <= 12.0
+
+    topic = "/cartpole/joint_states"
+    got, recorded = after["counts"][topic] - seen["counts"][topic], counts[topic]
+    print(f"cartpole play ({play_s:.1f} s wall): outside subscriber got {got} of {recorded} joint_states "
+          f"({100 * got / recorded:.2f} %)")
+    assert got >= 0.98 * recorded, (got, recorded, play_out)
+
+
+# --------------------------------------------------------------------------- --record plumbing (no ROS)
+def test_launch_record_plumbing(tmp_path: Path) -> None:
+    """What `--record` passes to the nodes and writes to DIR/params.yaml."""
+    import yaml
+
+    from cartpole_ros.bag.analysis import initial_reference
+    from cartpole_ros.gains import load_gains
+    from cartpole_ros.launcher import Launcher
+
+    launcher = Launcher(record=tmp_path / "bag", lockstep=True, duration=3.0,
+                        node_params={"controller": {"reference": 1.0, "Nbar": 1.0},
+                                     "plant": {"initial_state": [0.0, 0.0, 0.0, 0.0]}},
+                        remaps={"controller": {"/cartpole/state_estimate": "/cartpole/true_state"}})
+    plant = launcher.node_argv("plant")
+    assert "paused:=true" in plant and "duration_s:=3.0" in plant
+    for topic in ("/cartpole/joint_states", "/cartpole/true_state", "/clock"):
+        assert f"qos_overrides.{topic}.publisher.depth:=2000" in plant
+    ctl = launcher.node_argv("controller")
+    assert "qos_overrides./cartpole/voltage_cmd.publisher.depth:=2000" in ctl
+    assert ctl[ctl.index("-r") + 1] == "/cartpole/state_estimate:=/cartpole/true_state"
+    launcher._record_ready = tmp_path / "ready.json"
+    rec = launcher.recorder_argv()
+    assert rec[rec.index("--ready-when") + 1] == "matched"
+    assert set(rec[rec.index("--wait-for") + 1].split(",")) == {*LOOP_TOPICS, "/clock"}
+
+    params = launcher.write_params(tmp_path / "params.yaml")
+    doc = yaml.safe_load(params.read_text())
+    assert list(doc)[-1] == "/**"  # node sections first, as config/gains.yaml
+    ctl_p, plant_p = doc["controller_node"]["ros__parameters"], doc["plant_node"]["ros__parameters"]
+    assert ctl_p["reference"] == 1.0 and ctl_p["Nbar"] == 1.0 and ctl_p["lockstep"] is True
+    assert plant_p["initial_state"] == [0.0, 0.0, 0.0, 0.0] and plant_p["duration_s"] == 3.0
+    assert "paused" not in plant_p and "qos_overrides" not in plant_p  # recording plumbing stays out
+    assert "topic remaps" in params.read_text()
+    assert load_gains(params)["Nbar"] == 1.0 and initial_reference(params) == 1.0
+
+
+def test_launch_record_refusals(tmp_path: Path) -> None:
+    (tmp_path / "exists").mkdir()
+    for args, expect in (
+        (["--record", str(tmp_path / "exists")], "already exists"),
+        (["--record", str(tmp_path / "no" / "bag")], "parent directory"),
+        (["--record", str(tmp_path / "bag"), "--nodes", "observer,controller"], "needs the plant"),
+        (["--remap", "controller:state_estimate"], "NODE:FROM:=TO"),
+    ):
+        res = subprocess.run([*CARTPOLE, "launch", "--duration", "1", *args], cwd=REPO, capture_output=True,
+                             text=True, timeout=60, env=ros_env(unique_domain_id()))
+        assert res.returncode == 2 and expect in res.stderr and "Traceback" not in res.stderr, (args, res.stderr)
+    assert not (tmp_path / "bag").exists() and list((tmp_path / "exists").iterdir()) == []
