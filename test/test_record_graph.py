@@ -197,8 +197,12 @@ def test_record_beside_launch(tmp_path: Path) -> None:
     assert rec.returncode == 0, rec_err
     assert f"on ROS_DOMAIN_ID={domain}, discovery LOCALHOST" in rec_err
     counts, nonfinite = _mcap_read(bag)
+    # A free-standing recorder finds topics by periodic discovery, and the launcher starts
+    # the observer last, so a topic can join up to a couple of seconds after the loop closes
+    # (`cartpole launch --record` is the lossless way: see the next test).
+    assert counts.get("/cartpole/joint_states", 0) > 1000, (counts, rec_err)
     for topic in LOOP_TOPICS:
-        assert counts.get(topic, 0) > 1000, (topic, counts, rec_err)
+        assert counts.get(topic, 0) > 250, (topic, counts, rec_err)
     assert not nonfinite
     # the recorder on the empty domain: a warning naming its domain, and at the end
     assert lonely.returncode == 0, lonely_err
