@@ -385,6 +385,15 @@ def run(args: argparse.Namespace) -> int:
         "lockstep_rtf_200hz": (res["lockstep_rtf_200hz"] >= TARGET_LOCKSTEP_RTF_200HZ)
         if _finite(res.get("lockstep_rtf_200hz")) else None,
     }
+    if "composed_p99_ratio" in res:  # the same targets for the graph composed in one process
+        res["targets"]["composed_p99_ratio"] = (res["composed_p99_ratio"] <= TARGET_P99_RATIO) \
+            if _finite(res["composed_p99_ratio"]) else None
+        res["targets"]["composed_missed_period_pct"] = (res["composed_missed_period_pct"] < TARGET_MISSED_PCT) \
+            if _finite(res["composed_missed_period_pct"]) else None
+    if "lockstep_container_rtf_200hz" in res:
+        res["targets"]["lockstep_container_rtf_200hz"] = (
+            res["lockstep_container_rtf_200hz"] >= TARGET_LOCKSTEP_RTF_200HZ) \
+            if _finite(res["lockstep_container_rtf_200hz"]) else None
     res["spread"] = spread
     res["per_run"] = runs
     res["graph_summaries"] = runs[-1]["graph_summaries"]
