@@ -48,20 +48,21 @@ def _deep(*topic_names, depth):
     return out
 
 
-def run_lockstep(tmp_path, duration: float = DURATION_S, container: bool = False) -> dict:
+def run_lockstep(tmp_path, duration: float = DURATION_S, container: bool = False, executor: str = "events") -> dict:
     n = int(round(duration * 500)) + 1
+    ex = ("-p", f"executor:={executor}")
     deep = n + 100
     with graph(tmp_path) as g, probe(g.domain, record=RECORDED, depth=deep, raw=True) as p:
         if container:  # the three nodes in one process (cartpole_ros.nodes.container)
-            g.start("container", "-p", "lockstep:=true", "-p", f"duration_s:={duration}", "-p", "paused:=true",
+            g.start("container", *ex, "-p", "lockstep:=true", "-p", f"duration_s:={duration}", "-p", "paused:=true",
                     "-p", f"reference_schedule:=[{STEP_AT_S},{STEP_M}]",
                     *_deep(topics.JOINT_STATES, topics.TRUE_STATE, topics.STATE_ESTIMATE, topics.VOLTAGE_CMD,
                            depth=deep))
         else:
-            g.start("plant_node", "-p", "lockstep:=true", "-p", f"duration_s:={duration}", "-p", "paused:=true",
+            g.start("plant_node", *ex, "-p", "lockstep:=true", "-p", f"duration_s:={duration}", "-p", "paused:=true",
                     *_deep(topics.JOINT_STATES, topics.TRUE_STATE, depth=deep))
             for name, topic in (("observer_node", topics.STATE_ESTIMATE), ("controller_node", topics.VOLTAGE_CMD)):
-                g.start(name, "-p", "lockstep:=true", "-p", "use_sim_time:=true",
+                g.start(name, *ex, "-p", "lockstep:=true", "-p", "use_sim_time:=true",
                         "-p", f"reference_schedule:=[{STEP_AT_S},{STEP_M}]", *_deep(topic, depth=deep))
         wait_until(lambda: p.matched(*RECORDED), 20, what="probe subscriptions matched")
         # ...and the writers matched the probe (matching is per side; volatile writers send a
@@ -89,6 +90,10 @@ def run_lockstep(tmp_path, duration: float = DURATION_S, container: bool = False
         for proc in g.started:
             assert proc.poll() is None, f"a node died: {proc.args}"
     plant_log = g.log("container" if container else "plant_node")
+    cls = {"events": "rclpy.experimental.events_executor.EventsExecutor",
+           "single": "rclpy.executors.SingleThreadedExecutor"}[executor]
+    for name in g.logs:  # each node process says which executor class spins it
+        assert f"spinning on {cls}" in g.log(name), (name, executor, g.log(name)[-1500:])
     assert "lockstep timeouts: 0" in summary(plant_log, "plant_node"), plant_log[-3000:]
     for t in RECORDED:
         assert len(records[t]) == n, (t, len(records[t]))
@@ -150,7 +155,9 @@ def test_lockstep_equals_ideal_simulation(first_run):
 
 
 def test_two_lockstep_runs_identical(first_run, tmp_path):
-    second = run_lockstep(tmp_path)
+    """Run to run, and whatever the executor (docs/interfaces.md `executor`): the second run spins every
+    node on rclpy's SingleThreadedExecutor (`executor:=single`), the first on the EventsExecutor."""
+    second = run_lockstep(tmp_path, executor="single")
     for t in RECORDED:
         a, b = first_run["records"][t], second["records"][t]
         assert a == b, f"{t}: the two lockstep runs differ"

@@ -377,3 +377,77 @@ def test_lockstep_watchdog_cuts_at_command_timeout_in_simulated_time(tmp_path):
     dev_later = max(max(abs(a - b) for a, b in zip(truth[s], later[s])) for s in truth)
     print(f"true state vs 0 V from t_c + command_timeout_s: max dev {dev:.3g}; vs one period later: {dev_later:.3g}")
     assert dev == 0.0 and dev_later > 1e-9, (dev, dev_later)
+
+
+def test_lockstep_disturbances_and_reset_land_on_the_sample_boundary(tmp_path):
+    """docs/interfaces.md: in lockstep a kick or a push called while the plant waits for u_k is applied at
+    t_k (after y_k was taken, before [t_k, t_k+1) is integrated), and a reset replaces the integration of
+    the current period (time runs on, stamps never go back).  The test is the controller (0 V to every
+    sample) and calls each service while the plant waits on a chosen sample; the true state must equal an
+    independent integration that applies each one exactly there, bit for bit, and differ from one that
+    applies it a period later."""
+    from sensor_msgs.msg import JointState
+
+    from cartpole_ros.plant import PlantSimulator
+    from cartpole_ros.rig import validate_rig_dict
+
+    shared, plant = SHIPPED["/**"]["ros__parameters"], SHIPPED["plant_node"]["ros__parameters"]
+    rate, physics = plant["sensor_rate_hz"], plant["physics_rate_hz"]
+    ts_ns = int(round(1e9 / rate))
+    kick_rad_s, push_ns = 0.3, -0.05
+    k_kick, k_push, k_reset, n_samples = 5, 12, 20, 30
+    duration_s = (n_samples - 1) / rate
+    recorded = (topics.JOINT_STATES, topics.TRUE_STATE)
+    answers = {}
+    with graph(tmp_path) as g, probe(g.domain, record=recorded, depth=2 * n_samples) as p:
+        g.start("plant_node", "-p", "lockstep:=true", "-p", "paused:=true", "-p", f"duration_s:={duration_s}",
+                "-p", "lockstep_timeout_s:=30.0", "-p", f"kick_pendulum_rad_s:={kick_rad_s}",
+                "-p", f"push_cart_impulse_ns:={push_ns}",
+                *[a for t in recorded for a in ("-p", f"qos_overrides.{t}.publisher.depth:={2 * n_samples}")])
+        pub = p.publisher(JointState, topics.VOLTAGE_CMD)
+        wait_until(lambda: p.matched(*recorded) and pub.get_subscription_count() >= 1, 20, what="plant matched")
+        assert p.set_parameters("plant_node", paused=False)[0].successful
+        for k in range(n_samples - 1):
+            wait_until(lambda: any(s == k * ts_ns for s, _ in list(p.records[topics.JOINT_STATES])), 20,
+                       what=f"lockstep sample {k}")
+            # The plant now waits for u_k (lockstep_timeout_s 30 s): the call lands inside that wait.
+            service = {k_kick: "kick_pendulum", k_push: "push_cart", k_reset: "reset"}.get(k)
+            if service:
+                res = p.trigger(f"/plant_node/{service}")
+                assert res.success, res.message
+                answers[k] = res.message
+            pub.publish(topics.write_voltage(topics.make_voltage_cmd(), k * ts_ns, 0.0))
+        last = (n_samples - 1) * ts_ns
+        wait_until(lambda: any(s == last for s, _ in list(p.records[topics.TRUE_STATE])), 20,
+                   what=f"the last sample t = {duration_s} s")
+        truth = {s: v for s, v in p.records[topics.TRUE_STATE]}
+        d = p.diag("plant_node")
+    assert sorted(truth) == [k * ts_ns for k in range(n_samples)]  # stamps on the grid, none went back
+    for k, text in answers.items():
+        assert f"at t = {k * ts_ns / 1e9:.4f} s (lockstep: before the next period)" in text, (k, text)
+
+    def integrate(shift: int) -> dict:
+        rig = validate_rig_dict(dict(shared["rig"]), "config/gains.yaml rig")
+        sim = PlantSimulator(rig, physics, plant["initial_state"], seed=plant["noise_seed"])
+        out = {}
+        for k in range(n_samples):
+            out[k * ts_ns] = tuple(sim.state)
+            sim.set_voltage(0.0)
+            if k == k_kick + shift:
+                sim.kick_pendulum(kick_rad_s)
+            if k == k_push + shift:
+                sim.apply_cart_impulse(push_ns)
+            if k == k_reset + shift:
+                sim.reset(plant["initial_state"])  # replaces this period's integration
+            else:
+                sim.step(int(round(physics / rate)))
+        return out
+
+    def max_dev(expected: dict) -> float:
+        return max(max(abs(a - b) for a, b in zip(truth[s], expected[s])) for s in truth)
+
+    dev, dev_later = max_dev(integrate(0)), max_dev(integrate(1))
+    print(f"\nlockstep kick at sample {k_kick}, push at {k_push}, reset at {k_reset}: true state vs applied there: "
+          f"max dev {dev:.3g}; vs one period later: {dev_later:.3g}; lockstep_timeouts {d.get('lockstep_timeouts')}")
+    assert tuple(truth[(k_reset + 1) * ts_ns]) == tuple(plant["initial_state"])
+    assert dev == 0.0 and dev_later > 1e-9, (dev, dev_later)

@@ -142,6 +142,55 @@ def _emit(obj: dict) -> None:
 
 # --------------------------------------------------------------------------- child roles
 
+def spread_ms(prefix: str, values_ms: list[float]) -> dict:
+    """``{prefix}_p50_ms``, ``_p99_ms``, ``_max_ms`` of a list of durations in ms (nan when empty)."""
+    nan = math.nan
+    return {
+        f"{prefix}_p50_ms": percentile(values_ms, 50) if values_ms else nan,
+        f"{prefix}_p99_ms": percentile(values_ms, 99) if values_ms else nan,
+        f"{prefix}_max_ms": max(values_ms) if values_ms else nan,
+    }
+
+
+def window_figures(rate_hz: float, window_s: float, sent: int, lat_ms: list[float],
+                   lost: int, overruns: int, skipped: int) -> dict:
+    """The figures of one measurement window that the floor and the graph report alike.
+
+    ``lat_ms``: sample -> command latencies (ms) of the answered samples; ``lost``: samples never
+    answered; ``overruns``: answers later than the next sample; ``skipped``: periods the sampler
+    never ran. A missed period is any of the three, as a share of all periods of the window.
+    """
+    nan = math.nan
+    periods = sent + skipped
+    return {
+        "event": "result",
+        "rate_hz": rate_hz,
+        "window_s": window_s,
+        "sent": sent,
+        "n": len(lat_ms),
+        "p50_ms": percentile(lat_ms, 50) if lat_ms else nan,
+        "p99_ms": percentile(lat_ms, 99) if lat_ms else nan,
+        "max_ms": max(lat_ms) if lat_ms else nan,
+        "min_ms": min(lat_ms) if lat_ms else nan,
+        "mean_ms": sum(lat_ms) / len(lat_ms) if lat_ms else nan,
+        "lost": lost,
+        "overruns": overruns,
+        "skipped": skipped,
+        "missed_period_pct": 100.0 * (lost + overruns + skipped) / periods if periods else nan,
+    }
+
+
+def print_json_result(label: str, compute: Callable[[], dict], errors: tuple[type[BaseException], ...]) -> int:
+    """A benchmark module's ``main`` tail: the result as one JSON line (exit 0), or one error line (exit 2)."""
+    try:
+        res = compute()
+    except errors as exc:
+        print(f"{label}: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(res))
+    return 0
+
+
 class _Plant:
     """Timer -> measurement; command -> latency.  Owns the measurement window."""
 
@@ -262,82 +311,55 @@ class _Plant:
         # late: those samples were never taken, and count as missed too.
         expected = int(round((self.tick_mono_ns[k1] - self.tick_mono_ns[k0]) / self.period_ns))
         skipped = max(0, expected - n_window)
-        periods = n_window + skipped
         intervals = [self.tick_mono_ns[k + 1] - self.tick_mono_ns[k] for k in range(k0, k1)]
         jitter = [abs(dt - self.period_ns) / 1e6 for dt in intervals]
         lat_ms = [v / 1e6 for v in lat]
-        nan = math.nan
         return {
-            "event": "result",
-            "rate_hz": self.rate_hz,
-            "window_s": (self.stamp_ns[k1] - self.stamp_ns[k0]) / 1e9,
-            "sent": n_window,
-            "n": len(lat_ms),
-            "p50_ms": percentile(lat_ms, 50) if lat_ms else nan,
-            "p99_ms": percentile(lat_ms, 99) if lat_ms else nan,
-            "max_ms": max(lat_ms) if lat_ms else nan,
-            "min_ms": min(lat_ms) if lat_ms else nan,
-            "mean_ms": sum(lat_ms) / len(lat_ms) if lat_ms else nan,
-            "lost": lost,
-            "overruns": overruns,
-            "skipped": skipped,
-            "missed_period_pct": 100.0 * (lost + overruns + skipped) / periods if periods else nan,
-            "period_mean_ms": (sum(intervals) / len(intervals) / 1e6) if intervals else nan,
-            "timer_jitter_p50_ms": percentile(jitter, 50) if jitter else nan,
-            "timer_jitter_p99_ms": percentile(jitter, 99) if jitter else nan,
-            "timer_jitter_max_ms": max(jitter) if jitter else nan,
+            **window_figures(self.rate_hz, (self.stamp_ns[k1] - self.stamp_ns[k0]) / 1e9, n_window, lat_ms,
+                             lost, overruns, skipped),
+            "period_mean_ms": (sum(intervals) / len(intervals) / 1e6) if intervals else math.nan,
+            **spread_ms("timer_jitter", jitter),
             "unknown_cmds": self.unknown_cmds,
         }
 
 
-class _Observer:
-    def __init__(self, node, reuse_msg: bool):
+class _Relay:
+    """The floor's observer or controller: answers each message on ``in_topic`` with a message of the
+    same stamp on ``out_topic`` (the estimate's positions, or a 0 V command), doing no maths."""
+
+    def __init__(self, node, reuse_msg: bool, in_topic: str, out_topic: str, names, fill):
         from sensor_msgs.msg import JointState
 
         self.JointState = JointState
         self.reuse_msg = reuse_msg
+        self.names = list(names)
+        self.fill = fill
         qos = _qos()
-        self.pub = node.create_publisher(JointState, EST_TOPIC, qos)
-        self.sub = node.create_subscription(JointState, MEAS_TOPIC, self.on_measurement, qos)
+        self.pub = node.create_publisher(JointState, out_topic, qos)
+        self.sub = node.create_subscription(JointState, in_topic, self.on_message, qos)
         self.msg = JointState()
-        self.msg.name = list(JOINT_NAMES)
+        self.msg.name = list(self.names)
         self.finished = False
 
-    def on_measurement(self, msg) -> None:
+    def on_message(self, msg) -> None:
         if self.reuse_msg:
             out = self.msg
         else:
             out = self.JointState()
-            out.name = list(JOINT_NAMES)
+            out.name = list(self.names)
         out.header.stamp = msg.header.stamp
-        pos = msg.position
-        out.position = [pos[0], pos[1]]
-        out.velocity = [0.0, 0.0]
+        self.fill(out, msg)
         self.pub.publish(out)
 
 
-class _Controller:
-    def __init__(self, node, reuse_msg: bool):
-        from sensor_msgs.msg import JointState
+def _fill_estimate(out, msg) -> None:
+    pos = msg.position
+    out.position = [pos[0], pos[1]]
+    out.velocity = [0.0, 0.0]
 
-        self.JointState = JointState
-        self.reuse_msg = reuse_msg
-        qos = _qos()
-        self.pub = node.create_publisher(JointState, CMD_TOPIC, qos)
-        self.sub = node.create_subscription(JointState, EST_TOPIC, self.on_estimate, qos)
-        self.msg = JointState()
-        self.msg.name = list(MOTOR_NAMES)
-        self.finished = False
 
-    def on_estimate(self, msg) -> None:
-        if self.reuse_msg:
-            out = self.msg
-        else:
-            out = self.JointState()
-            out.name = list(MOTOR_NAMES)
-        out.header.stamp = msg.header.stamp
-        out.effort = [0.0]
-        self.pub.publish(out)
+def _fill_command(out, msg) -> None:  # noqa: ARG001
+    out.effort = [0.0]
 
 
 def run_role(role: str, rate_hz: float = 500.0, seconds: float = 10.0,
@@ -388,9 +410,9 @@ def run_role(role: str, rate_hz: float = 500.0, seconds: float = 10.0,
         if role == "plant":
             obj = _Plant(node, rate_hz, seconds, warmup_s, discovery_timeout_s, reuse_msg)
         elif role == "observer":
-            obj = _Observer(node, reuse_msg)
+            obj = _Relay(node, reuse_msg, MEAS_TOPIC, EST_TOPIC, JOINT_NAMES, _fill_estimate)
         else:
-            obj = _Controller(node, reuse_msg)
+            obj = _Relay(node, reuse_msg, EST_TOPIC, CMD_TOPIC, MOTOR_NAMES, _fill_command)
         ex.add_node(node)
         # The graph's scheduling (nodes/realtime.py: SCHED_FIFO at $CARTPOLE_RT_PRIORITY, default 50, on
         # every thread, memory locked, GC off the hot path), so graph / floor compares like with like.
@@ -504,6 +526,27 @@ def stop_all(procs: dict, grace_s: float) -> dict:
     return outs
 
 
+def check_run_args(executor: str, rate_hz: float, seconds: float, seconds_name: str = "seconds") -> None:
+    """ValueError naming the argument when a benchmark run's executor, rate or length is unusable."""
+    if executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r} (choose from {', '.join(EXECUTORS)})")
+    if not (rate_hz > 0 and math.isfinite(rate_hz)):
+        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+    if not (seconds > 0 and math.isfinite(seconds)):
+        raise ValueError(f"{seconds_name} must be positive, got {seconds}")
+
+
+def stop_and_collect(procs: dict, logs: dict, grace_s: float) -> dict[str, str]:
+    """Stop every child (see :func:`stop_all`) and return each one's output: what it printed at the stop
+    and the tail of its log file (closed here)."""
+    outs = stop_all(procs, grace_s)
+    texts = {}
+    for name, fh in logs.items():
+        texts[name] = outs.get(name, "") + "\n" + output_tail(fh, 20000)
+        fh.close()
+    return texts
+
+
 def parse_lines(text: str) -> list[dict]:
     events = []
     for line in text.splitlines():
@@ -544,12 +587,7 @@ def run_floor(rate_hz: float, seconds: float, executor: str = "events",
     or the ring never closes; the children are always stopped (SIGINT to their
     process groups, SIGKILL after grace_s).
     """
-    if executor not in EXECUTORS:
-        raise ValueError(f"unknown executor {executor!r} (choose from {', '.join(EXECUTORS)})")
-    if not (rate_hz > 0 and math.isfinite(rate_hz)):
-        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
-    if not (seconds > 0 and math.isfinite(seconds)):
-        raise ValueError(f"seconds must be positive, got {seconds}")
+    check_run_args(executor, rate_hz, seconds)
     cpus = parse_cpu_list(cpu_affinity)
     if cpus:
         allowed = os.sched_getaffinity(0)
@@ -717,17 +755,10 @@ def main(argv: list[str] | None = None) -> int:
                         executor=args.executor, cpu_affinity=args.cpu_affinity,
                         warmup_s=args.warmup, discovery_timeout_s=args.discovery_timeout,
                         reuse_msg=args.reuse_msg, spin=args.spin)
-    try:
-        res = run_floor(args.rate, args.seconds, executor=args.executor,
-                        cpu_affinity=args.cpu_affinity, domain_id=args.domain_id,
-                        warmup_s=args.warmup, discovery_timeout_s=args.discovery_timeout,
-                        reuse_msg=args.reuse_msg, spin=args.spin)
-    except (FloorError, ValueError) as exc:
-        print(f"bench floor: error: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(res))
-    return 0
-
+    return print_json_result("bench floor", lambda: run_floor(
+        args.rate, args.seconds, executor=args.executor, cpu_affinity=args.cpu_affinity,
+        domain_id=args.domain_id, warmup_s=args.warmup, discovery_timeout_s=args.discovery_timeout,
+        reuse_msg=args.reuse_msg, spin=args.spin), (FloorError, ValueError))
 
 if __name__ == "__main__":
     sys.exit(main())

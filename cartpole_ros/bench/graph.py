@@ -46,13 +46,13 @@ from pathlib import Path
 from typing import Callable
 
 from cartpole_ros.bench.floor import (
-    DRAIN_MIN_S, parse_lines, proc_cpu_s, stop_all, output_tail, format_cpu_list, parse_cpu_list,
+    DRAIN_MIN_S, EXECUTORS, check_run_args, format_cpu_list, output_tail, parse_cpu_list, parse_lines,
+    print_json_result, proc_cpu_s, spread_ms, stop_and_collect, window_figures,
 )
 from cartpole_ros.statistics import percentile
 
 ROOT = Path(__file__).resolve().parents[2]
 NODES = ("plant", "observer", "controller")
-EXECUTORS = ("events", "single")
 
 
 class GraphError(RuntimeError):
@@ -352,32 +352,16 @@ def bench_plant_class(seconds: float, warmup_s: float):
             period_ns = self.period_ns
             expected = int(round((self._b_mono[k1] - self._b_mono[k0]) / period_ns))
             skipped = max(0, expected - n_window)
-            periods = n_window + skipped
             # Sampling regularity: the spacing of the latch instants (each sample's stamp is the clock read
             # when the rig was latched), not of this hook, which runs after the catch-up integration.
             jitter = [abs(stamps[k + 1] - stamps[k] - period_ns) / 1e6 for k in range(k0, k1)]
-            nan = math.nan
             c0, c1 = self._b_counters0, self._b_counters1
             return {
-                "event": "result",
-                "rate_hz": self.rate,
-                "window_s": (stamps[k1] - stamps[k0]) / 1e9,
-                "sent": n_window,
-                "n": len(lat_ms),
-                "p50_ms": percentile(lat_ms, 50) if lat_ms else nan,
-                "p99_ms": percentile(lat_ms, 99) if lat_ms else nan,
-                "max_ms": max(lat_ms) if lat_ms else nan,
-                "min_ms": min(lat_ms) if lat_ms else nan,
-                "mean_ms": sum(lat_ms) / len(lat_ms) if lat_ms else nan,
-                "lost": lost,
-                "overruns": overruns,
-                "skipped": skipped,
-                "missed_period_pct": 100.0 * (lost + overruns + skipped) / periods if periods else nan,
-                "period_jitter_p50_ms": percentile(jitter, 50) if jitter else nan,
-                "period_jitter_p99_ms": percentile(jitter, 99) if jitter else nan,
-                "period_jitter_max_ms": max(jitter) if jitter else nan,
+                **window_figures(self.rate, (stamps[k1] - stamps[k0]) / 1e9, n_window, lat_ms,
+                                 lost, overruns, skipped),
+                **spread_ms("period_jitter", jitter),
                 "plant_counters": {key: c1[key] - c0[key] for key in c0},
-                "max_abs_theta_rad": self._b_theta_max if self._ts_pub is not None else nan,
+                "max_abs_theta_rad": self._b_theta_max if self._ts_pub is not None else math.nan,
             }
 
     return BenchPlant
@@ -399,6 +383,36 @@ def run_child(role: str, seconds: float, warmup_s: float, ros_argv: list[str]) -
 
 # --------------------------------------------------------------------------- driver
 
+def raise_if_exited(procs: dict, logs: dict, label: str = "") -> None:
+    """GraphError naming the first child that has exited, with the tail of its log."""
+    for name, p in procs.items():
+        rc = p.poll()
+        if rc is not None:
+            raise GraphError(f"{label}{name} (pid {p.pid}) exited early with code {rc}: "
+                             f"{output_tail(logs[name], 1500)}")
+
+
+def cpu_mark(procs: dict, sampler: "LoadSampler") -> tuple[float, dict]:
+    """One end of the measurement window: (monotonic time, each child's CPU seconds); samples the load too."""
+    t = time.monotonic()
+    cpu = {n: proc_cpu_s(p.pid) for n, p in procs.items()}
+    sampler.sample()
+    return t, cpu
+
+
+def start_main_child(procs: dict, logs: dict, main: str, argv: list[str], env: dict, cpus, tmp: str,
+                     sampler: "LoadSampler", on_started: Callable[[dict], None] | None) -> dict:
+    """Start the child that reports (plant or container; its JSON events on stdout) after the others,
+    watch every child's CPU and return their pids (also handed to ``on_started``)."""
+    logs[main] = tempfile.TemporaryFile(dir=tmp)
+    procs[main] = spawn(argv, env, cpus, subprocess.PIPE, logs[main])
+    pids = {name: p.pid for name, p in procs.items()}
+    sampler.watch(pids.values())
+    if on_started:
+        on_started(dict(pids))
+    return pids
+
+
 def run_graph(rate_hz: float, seconds: float, executor: str = "events", cpu_affinity=None,
               domain_id: int | None = None, warmup_s: float = 2.0, *, params: str | os.PathLike | None = None,
               composed: bool = False, discovery_timeout_s: float = 30.0, grace_s: float = 5.0,
@@ -413,12 +427,7 @@ def run_graph(rate_hz: float, seconds: float, executor: str = "events", cpu_affi
     process group and is stopped (SIGINT, SIGKILL after ``grace_s``) however
     this ends.  Raises GraphError when a node dies or the loop never closes.
     """
-    if executor not in EXECUTORS:
-        raise ValueError(f"unknown executor {executor!r} (choose from {', '.join(EXECUTORS)})")
-    if not (rate_hz > 0 and math.isfinite(rate_hz)):
-        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
-    if not (seconds > 0 and math.isfinite(seconds)):
-        raise ValueError(f"seconds must be positive, got {seconds}")
+    check_run_args(executor, rate_hz, seconds)
     cpus = check_cpus(cpu_affinity)
     if domain_id is None:
         domain_id = int(os.environ.get("ROS_DOMAIN_ID", "0"))
@@ -443,22 +452,13 @@ def run_graph(rate_hz: float, seconds: float, executor: str = "events", cpu_affi
                     logs[short] = tempfile.TemporaryFile(dir=tmp)
                     procs[short] = spawn(node_argv(short, gains, {}), env, cpus, logs[short], subprocess.STDOUT)
             main = "container" if composed else "plant"
-            logs[main] = tempfile.TemporaryFile(dir=tmp)
-            procs[main] = spawn(wrapper, env, cpus, subprocess.PIPE, logs[main])
-            pids = {name: p.pid for name, p in procs.items()}
-            sampler.watch(pids.values())
-            if on_started:
-                on_started(dict(pids))
+            pids = start_main_child(procs, logs, main, wrapper, env, cpus, tmp, sampler, on_started)
             buf = bytearray()
             deadline = time.monotonic() + discovery_timeout_s + warmup_s + seconds + 20.0
             closed_by = time.monotonic() + discovery_timeout_s
             window_started = False
             while result is None:
-                for name, p in procs.items():
-                    rc = p.poll()
-                    if rc is not None:
-                        raise GraphError(f"{name} (pid {p.pid}) exited early with code {rc}: "
-                                         f"{output_tail(logs[name], 1500)}")
+                raise_if_exited(procs, logs)
                 now = time.monotonic()
                 if now > deadline or (not window_started and now > closed_by + warmup_s + 5.0):
                     raise GraphError("timed out: the loop did not close / no result from the plant "
@@ -467,22 +467,14 @@ def run_graph(rate_hz: float, seconds: float, executor: str = "events", cpu_affi
                     kind = ev["event"]
                     if kind == "window_start":
                         window_started = True
-                        t0 = time.monotonic()
-                        cpu0 = {n: proc_cpu_s(p.pid) for n, p in procs.items()}
-                        sampler.sample()
+                        t0, cpu0 = cpu_mark(procs, sampler)
                     elif kind == "window_end":
-                        t1 = time.monotonic()
-                        cpu1 = {n: proc_cpu_s(p.pid) for n, p in procs.items()}
-                        sampler.sample()
+                        t1, cpu1 = cpu_mark(procs, sampler)
                     elif kind == "result":
                         result = ev
         finally:
             sampler.__exit__(None, None, None)
-            outs = stop_all(procs, grace_s)
-            texts = {}
-            for name, fh in logs.items():
-                texts[name] = outs.get(name, "") + "\n" + output_tail(fh, 20000)
-                fh.close()
+            texts = stop_and_collect(procs, logs, grace_s)
     summaries = []
     for name in procs:
         summaries += summary_lines(texts.get(name, ""))
@@ -521,12 +513,17 @@ def run_graph(rate_hz: float, seconds: float, executor: str = "events", cpu_affi
 
 # --------------------------------------------------------------------------- CLI
 
+def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
+    """A benchmark child's command line split at ``--ros-args``: (its own options, the ROS arguments)."""
+    argv = list(argv)
+    if "--ros-args" not in argv:
+        return argv, []
+    i = argv.index("--ros-args")
+    return argv[:i], argv[i:]
+
+
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros = []
-    if "--ros-args" in argv:
-        i = argv.index("--ros-args")
-        argv, ros = argv[:i], argv[i:]
+    argv, ros = split_ros_args(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(prog="python -m cartpole_ros.bench.graph",
                                 description="The real node graph in real time, timed at the plant.")
     p.add_argument("--role", choices=("plant", "container"), help="child process (used by the driver)")
@@ -540,15 +537,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.role:
         return run_child(args.role, args.seconds, args.warmup, [sys.argv[0]] + ros)
-    try:
-        res = run_graph(args.rate, args.seconds, executor=args.executor, cpu_affinity=args.cpu_affinity,
-                        domain_id=args.domain_id, warmup_s=args.warmup, composed=args.composed)
-    except (GraphError, ValueError) as exc:
-        print(f"bench graph: error: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(res))
-    return 0
-
+    return print_json_result("bench graph", lambda: run_graph(
+        args.rate, args.seconds, executor=args.executor, cpu_affinity=args.cpu_affinity,
+        domain_id=args.domain_id, warmup_s=args.warmup, composed=args.composed), (GraphError, ValueError))
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -32,10 +32,12 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from cartpole_ros.bench.floor import proc_cpu_s, stop_all, output_tail, format_cpu_list
+from cartpole_ros.bench.floor import (
+    check_run_args, format_cpu_list, output_tail, print_json_result, proc_cpu_s, stop_and_collect,
+)
 from cartpole_ros.bench.graph import (
     EXECUTORS, GraphError, LoadSampler, check_cpus, child_env, cpu_pct, gains_for_rate, node_argv, read_events, spawn,
-    summary_lines,
+    cpu_mark, raise_if_exited, split_ros_args, start_main_child, summary_lines,
 )
 from cartpole_ros.bench.profile import PROFILE_DIR_ENV
 from cartpole_ros.statistics import percentile
@@ -126,10 +128,7 @@ def run_lockstep(rate_hz: float, sim_seconds: float, composed: bool = False, exe
     Every process in its own process group, stopped (SIGINT, SIGKILL after grace_s)
     however this ends.
     """
-    if executor not in EXECUTORS:
-        raise ValueError(f"unknown executor {executor!r}")
-    if not (rate_hz > 0 and math.isfinite(rate_hz)) or not (sim_seconds > 0 and math.isfinite(sim_seconds)):
-        raise ValueError("rate_hz and sim_seconds must be positive")
+    check_run_args(executor, rate_hz, sim_seconds, "sim_seconds")
     cpus = check_cpus(cpu_affinity)
     if domain_id is None:
         domain_id = int(os.environ.get("ROS_DOMAIN_ID", "0"))
@@ -161,39 +160,22 @@ def run_lockstep(rate_hz: float, sim_seconds: float, composed: bool = False, exe
                         argv = [sys.executable, "-m", "cartpole_ros.bench.lockstep", "--role", short,
                                 *argv[argv.index("--ros-args"):]]
                     procs[short] = spawn(argv, env, cpus, logs[short], subprocess.STDOUT)
-            logs[main] = tempfile.TemporaryFile(dir=tmp)
-            procs[main] = spawn(wrapper, env, cpus, subprocess.PIPE, logs[main])
-            pids = {n: p.pid for n, p in procs.items()}
-            sampler.watch(pids.values())
-            if on_started:
-                on_started(dict(pids))
+            pids = start_main_child(procs, logs, main, wrapper, env, cpus, tmp, sampler, on_started)
             buf = bytearray()
             deadline = time.monotonic() + start_timeout_s + 15.0 + 2.0 * sim_seconds
             while result is None:
-                for name, p in procs.items():
-                    rc = p.poll()
-                    if rc is not None:
-                        raise GraphError(f"lockstep {name} (pid {p.pid}) exited early with code {rc}: "
-                                         f"{output_tail(logs[name], 1500)}")
+                raise_if_exited(procs, logs, "lockstep ")
                 if time.monotonic() > deadline:
                     raise GraphError(f"lockstep run timed out (plant log: {output_tail(logs[main], 1500)})")
                 for ev in read_events(procs[main], buf, 0.1):
                     if ev["event"] == "started":
-                        t0 = time.monotonic()
-                        cpu0 = {n: proc_cpu_s(p.pid) for n, p in procs.items()}
-                        sampler.sample()
+                        t0, cpu0 = cpu_mark(procs, sampler)
                     elif ev["event"] == "result":
-                        t1 = time.monotonic()
-                        cpu1 = {n: proc_cpu_s(p.pid) for n, p in procs.items()}
-                        sampler.sample()
+                        t1, cpu1 = cpu_mark(procs, sampler)
                         result = ev
         finally:
             sampler.__exit__(None, None, None)
-            outs = stop_all(procs, grace_s)
-            texts = {}
-            for name, fh in logs.items():
-                texts[name] = outs.get(name, "") + "\n" + output_tail(fh, 20000)
-                fh.close()
+            texts = stop_and_collect(procs, logs, grace_s)
             stage_profile = None
             if profile and result is not None:
                 from cartpole_ros.bench.profile import load_points, stages
@@ -238,11 +220,7 @@ def _fmt(v) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros = []
-    if "--ros-args" in argv:
-        i = argv.index("--ros-args")
-        argv, ros = argv[:i], argv[i:]
+    argv, ros = split_ros_args(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(prog="python -m cartpole_ros.bench.lockstep",
                                 description="Lockstep speed of the real nodes (simulated s per wall s).")
     p.add_argument("--role", choices=("plant", "observer", "controller", "container"),
@@ -258,16 +236,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.role:
         return run_child(args.role, [sys.argv[0]] + ros)
-    try:
-        res = run_lockstep(args.rate, args.sim_seconds, composed=args.composed, executor=args.executor,
-                           cpu_affinity=args.cpu_affinity, domain_id=args.domain_id, profile=args.profile,
-                           plant_params={"lockstep_clock_first": False} if args.clock_after else None)
-    except (GraphError, ValueError) as exc:
-        print(f"bench lockstep: error: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(res))
-    return 0
-
+    return print_json_result("bench lockstep", lambda: run_lockstep(
+        args.rate, args.sim_seconds, composed=args.composed, executor=args.executor,
+        cpu_affinity=args.cpu_affinity, domain_id=args.domain_id, profile=args.profile,
+        plant_params={"lockstep_clock_first": False} if args.clock_after else None), (GraphError, ValueError))
 
 if __name__ == "__main__":
     sys.exit(main())

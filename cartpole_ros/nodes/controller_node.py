@@ -55,6 +55,7 @@ from cartpole_ros import stamps, topics
 from cartpole_ros.controller import StateFeedbackController, delayed_loop_radius
 from cartpole_ros.gains import check_feedback_gain
 from cartpole_ros.nodes.common import NodeMixin, Param, Stat, rig_from_values, rig_params, run
+from cartpole_ros.nodes.params import loop_input_params
 
 NODE_NAME = "controller_node"
 MIN_TIMEOUT_PERIODS = 3
@@ -99,15 +100,7 @@ def controller_params() -> list[Param]:
         Param("ride_through_s", "double",
               "longest gap without a fresh estimate the loop rides through; a longer one latches a fault, s",
               lo=1e-3, hi=60.0, default=0.5),
-        Param("stamp_future_tolerance_s", "double",
-              "an estimate stamped later than this node's clock plus this (plus two sample periods) is refused "
-              "as from the future, s", lo=0.0, hi=10.0, default=stamps.DEFAULT_FUTURE_TOLERANCE_S),
-        Param("jump_safety", "double",
-              "estimate-jump check: safety factor on the rig's fastest motion (cartpole_ros.stamps.JumpBound)",
-              lo=1.0, hi=1e6, default=stamps.DEFAULT_JUMP_SAFETY),
-        Param("lockstep", "bool", "lockstep mode (implies use_sim_time: time from the plant's /clock)",
-              read_only=True, default=False),
-    ]
+    ] + loop_input_params("an estimate", "estimate")
 
 
 class ControllerNode(NodeMixin, Node):

@@ -45,6 +45,7 @@ from rclpy.node import Node
 from cartpole_ros import stamps, topics
 from cartpole_ros.gains import check_observer_gain
 from cartpole_ros.nodes.common import NodeMixin, Param, Stat, rig_from_values, rig_params, run
+from cartpole_ros.nodes.params import loop_input_params
 from cartpole_ros.observer import DiscreteObserver
 
 NODE_NAME = "observer_node"
@@ -70,21 +71,13 @@ def observer_params() -> list[Param]:
               "as the plant's watchdog: a command older than this (vs the latest measurement stamp) is no "
               "longer held, 0 V is assumed; should equal plant_node's command_timeout_s; at least "
               f"{MIN_TIMEOUT_PERIODS} sample periods, s", lo=1e-4, hi=60.0),
-        Param("stamp_future_tolerance_s", "double",
-              "a message stamped later than this node's clock plus this (plus two sample periods) is refused "
-              "as from the future, s", lo=0.0, hi=10.0, default=stamps.DEFAULT_FUTURE_TOLERANCE_S),
-        Param("jump_safety", "double",
-              "measurement-jump check: safety factor on the rig's fastest motion (cartpole_ros.stamps.JumpBound)",
-              lo=1.0, hi=1e6, default=stamps.DEFAULT_JUMP_SAFETY),
         Param("max_gap_s", "double",
               "longest gap between measurement stamps that is predicted through; after a longer one the "
               "estimate restarts from the next measurement, s", lo=1e-3, hi=60.0, default=0.5),
         Param("measurement_timeout_s", "double",
               "no measurement for longer than this (wall clock) is an ERROR on /diagnostics, s",
               lo=1e-3, hi=3600.0, default=0.25),
-        Param("lockstep", "bool", "lockstep mode (implies use_sim_time: time from the plant's /clock)",
-              read_only=True, default=False),
-    ]
+    ] + loop_input_params("a message", "measurement")
 
 
 class ObserverNode(NodeMixin, Node):

@@ -189,6 +189,25 @@ def rig_params() -> list[Param]:
     return out
 
 
+def loop_input_params(stamped: str, jumping: str) -> list[Param]:
+    """The checks of incoming loop messages the observer and the controller share, and ``lockstep``.
+
+    ``stamped``: what the future-stamp check refuses ("a message"); ``jumping``: what the jump check watches.
+    """
+    from cartpole_ros import stamps
+
+    return [
+        Param("stamp_future_tolerance_s", "double",
+              f"{stamped} stamped later than this node's clock plus this (plus two sample periods) is refused "
+              "as from the future, s", lo=0.0, hi=10.0, default=stamps.DEFAULT_FUTURE_TOLERANCE_S),
+        Param("jump_safety", "double",
+              f"{jumping}-jump check: safety factor on the rig's fastest motion (cartpole_ros.stamps.JumpBound)",
+              lo=1.0, hi=1e6, default=stamps.DEFAULT_JUMP_SAFETY),
+        Param("lockstep", "bool", "lockstep mode (implies use_sim_time: time from the plant's /clock)",
+              read_only=True, default=False),
+    ]
+
+
 def rig_from_values(values: dict):
     from cartpole_ros.rig import validate_rig_dict
 

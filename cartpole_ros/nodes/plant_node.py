@@ -744,30 +744,24 @@ class PlantNode(NodeMixin, Node):
         self.get_logger().info(response.message)
         return response
 
-    def _no_disturbances(self, response):
-        response.success = False
-        response.message = f"rig {self.rig.capabilities.hardware_id} takes no disturbances (a simulator does)"
+    def _disturb(self, response, kind: str, param: str, what: str):
+        """Apply (or queue, in lockstep, for the next step) the disturbance ``kind`` of size ``params[param]``."""
+        if not self.rig.capabilities.disturbances:
+            response.success = False
+            response.message = f"rig {self.rig.capabilities.hardware_id} takes no disturbances (a simulator does)"
+            return response
+        size = self.params[param]
+        when = self._now_or_queue(kind, size)
+        response.success = True
+        response.message = what.format(size) + f" {when}"
+        self.get_logger().info(response.message)
         return response
 
     def _srv_push_cart(self, request, response):  # noqa: ARG002
-        if not self.rig.capabilities.disturbances:
-            return self._no_disturbances(response)
-        j = self.params["push_cart_impulse_ns"]
-        when = self._now_or_queue("push", j)
-        response.success = True
-        response.message = f"cart impulse {j:g} N*s applied {when}"
-        self.get_logger().info(response.message)
-        return response
+        return self._disturb(response, "push", "push_cart_impulse_ns", "cart impulse {:g} N*s applied")
 
     def _srv_kick_pendulum(self, request, response):  # noqa: ARG002
-        if not self.rig.capabilities.disturbances:
-            return self._no_disturbances(response)
-        w = self.params["kick_pendulum_rad_s"]
-        when = self._now_or_queue("kick", w)
-        response.success = True
-        response.message = f"pendulum kicked by {w:g} rad/s {when}"
-        self.get_logger().info(response.message)
-        return response
+        return self._disturb(response, "kick", "kick_pendulum_rad_s", "pendulum kicked by {:g} rad/s")
 
     # ------------------------------------------------------------------ diagnostics
     def diagnostics_stamp_ns(self) -> int:

@@ -31,6 +31,8 @@ def spin_nodes(nodes, guard: "cartpole_ros.nodes.lifetime.ShutdownGuard | None" 
     executor = make_executor(nodes[0].params.get("executor", "events"))
     for node in nodes:
         executor.add_node(node)
+    # Which class really spins the nodes (docs/interfaces.md, `executor`; test_nodes_lockstep checks it).
+    nodes[0].get_logger().info(f"spinning on {type(executor).__module__}.{type(executor).__name__}")
     try:
         while rclpy.ok() and (guard is None or not guard.requested):
             try:
