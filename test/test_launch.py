@@ -474,6 +474,16 @@ def test_recover_in_place_when_there_is_no_room_for_a_copy(tmp_path, monkeypatch
     with Reader(bag) as reader:
         values = [store.deserialize_cdr(raw, c.msgtype).data for c, _t, raw in reader.messages()]
     assert values == [float(i) for i in range(300)]
+    # The file was ended but metadata.yaml did not fit ("free some space and run --recover again"):
+    # the next call, still without room for a copy, writes metadata.yaml and cuts nothing more.
+    (bag / "metadata.yaml").unlink()
+    size = mcap.stat().st_size
+    again = recover_mod.recover(bag)
+    assert "already complete" in again.note and again.counts == {"/cartpole/reference": 300}, again.note
+    assert mcap.stat().st_size == size
+    assert sorted(p.name for p in bag.iterdir()) == sorted([mcap.name, "metadata.yaml"])
+    with Reader(bag) as reader:
+        assert [store.deserialize_cdr(raw, c.msgtype).data for c, _t, raw in reader.messages()] == values
 
 
 def test_standby_takes_over_at_fifo_1_when_its_node_will_be_real_time(tmp_path):

@@ -90,10 +90,10 @@ def run_lockstep(tmp_path, duration: float = DURATION_S, container: bool = False
         for proc in g.started:
             assert proc.poll() is None, f"a node died: {proc.args}"
     plant_log = g.log("container" if container else "plant_node")
-    cls = {"events": "rclpy.experimental.events_executor.EventsExecutor",
-           "single": "rclpy.executors.SingleThreadedExecutor"}[executor]
-    for name in g.logs:  # each node process says which executor class spins it
-        assert f"spinning on {cls}" in g.log(name), (name, executor, g.log(name)[-1500:])
+    # Each node process says which executor class spins it (rclpy's EventsExecutor is its C++ class).
+    cls = {"events": "rclpy._rclpy_pybind11.EventsExecutor", "single": "rclpy.executors.SingleThreadedExecutor"}[executor]
+    for name in g.logs:
+        assert f"spinning on {cls}\n" in g.log(name), (name, executor, g.log(name)[-1500:])
     assert "lockstep timeouts: 0" in summary(plant_log, "plant_node"), plant_log[-3000:]
     for t in RECORDED:
         assert len(records[t]) == n, (t, len(records[t]))

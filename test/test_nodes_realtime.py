@@ -32,14 +32,28 @@ TIMEOUT_S = SHIPPED["plant_node"]["ros__parameters"]["command_timeout_s"]
 INITIAL = tuple(SHIPPED["plant_node"]["ros__parameters"]["initial_state"])  # (x, theta, xdot, thetadot)
 
 
+def _pin_this_process(cpus: set[int]) -> dict[int, set[int]]:
+    """Pin every thread of this (pytest) process, the probe's included, to ``cpus``; returns the old masks."""
+    old = {}
+    for tid in (int(t) for t in os.listdir("/proc/self/task")):
+        try:
+            old[tid] = os.sched_getaffinity(tid)
+            os.sched_setaffinity(tid, cpus)
+        except OSError:  # a thread that just ended
+            pass
+    return old
+
+
 @pytest.fixture(scope="module")
 def rt(tmp_path_factory):
+    """The three nodes as `cartpole launch` runs them, with the shipped parameters: real-time scheduling
+    (SCHED_FIFO 50 where permitted) and all three pinned to one CPU; the probe (normal priority, as any
+    outside tool) on the other CPUs, so the real-time nodes cannot starve it."""
     tmp = tmp_path_factory.mktemp("realtime")
+    cpus = sorted(os.sched_getaffinity(0))
+    loop_cpu, tools_cpus = {cpus[0]}, set(cpus[1:]) or {cpus[0]}
     with graph(tmp) as g, probe(g.domain, record=RECORDED, depth=20000) as p:
-        # Normal scheduling here: the in-process probe (normal priority) must keep up with three 500 Hz
-        # topics; three SCHED_FIFO nodes floating on a busy 2-core machine starve it (the launcher pins
-        # them to one CPU).  Real-time scheduling is tested with the launcher in test_graph_robustness.py.
-        g.env["CARTPOLE_RT_PRIORITY"] = "0"
+        old_masks = _pin_this_process(tools_cpus)
         # A best-effort sensor-data subscriber (what rviz / plotting tools use) must match too.
         from rclpy.qos import qos_profile_sensor_data
         from sensor_msgs.msg import JointState
@@ -47,16 +61,21 @@ def rt(tmp_path_factory):
         p.best_effort = []
         p.node.create_subscription(JointState, topics.JOINT_STATES, lambda m: p.best_effort.append(m),
                                    qos_profile_sensor_data)
-        g.start("plant_node")
-        g.start("observer_node")
-        # The plant holds the initial state until the first command: see it held, then start the controller.
-        wait_until(lambda: len(p.records[topics.TRUE_STATE]) > 10, 20, what="the held initial state")
-        # A 50 ms stall of one process on a busy 2-core machine would latch the controller's
-        # stale-estimate fault and let the pendulum fall: 0.5 s here (the fault itself is
-        # tested in test_nodes_single); the plant's 50 ms watchdog is what test 3 checks.
-        g.start("controller_node", "-p", "estimate_timeout_s:=0.5")
-        wait_until(lambda: p.matched(*RECORDED), 20, what="probe subscriptions matched")
-        yield g, p
+        try:
+            # Pinned before rclpy starts any thread of the node (the launcher pins the same way).
+            os.sched_setaffinity(g.start("plant_node").pid, loop_cpu)
+            os.sched_setaffinity(g.start("observer_node").pid, loop_cpu)
+            # The plant holds the initial state until the first command: see it held, then start the controller.
+            wait_until(lambda: len(p.records[topics.TRUE_STATE]) > 10, 20, what="the held initial state")
+            os.sched_setaffinity(g.start("controller_node").pid, loop_cpu)
+            wait_until(lambda: p.matched(*RECORDED), 20, what="probe subscriptions matched")
+            yield g, p
+        finally:
+            for tid, mask in old_masks.items():
+                try:
+                    os.sched_setaffinity(tid, mask)
+                except OSError:
+                    pass
 
 
 def _release_time(p):
@@ -85,10 +104,11 @@ def test_realtime_pendulum_stays_up(rt):
     print(f"plant diagnostics: latency p50 {d['latency_ms_p50']} ms, p99 {d['latency_ms_p99']} ms, "
           f"max {d['latency_ms_max']} ms, overruns {d['overruns']}, samples {d['samples']}")
     print(f"plant refused {d['refused_stale']} stale commands, watchdog trips {d['watchdog_trips']}")
-    # How many commands come late depends on the machine's load (timing is the benchmark's
-    # job, not a unit test's): require only that late ones are rare and were refused, not applied.
+    # With the shipped parameters and the launcher's scheduling no command comes late enough to be
+    # refused, and the watchdog never cuts in (issue 12: restored from "< 2 % stale" with a 10x
+    # estimate_timeout_s, which the loop needed before it ran at real-time priority).
     assert d["mode"] == "realtime"
-    assert int(d["refused_stale"]) < 0.02 * int(d["samples"])
+    assert int(d["refused_stale"]) == 0 and int(d["watchdog_trips"]) == 0, d
     assert len(p.best_effort) > 1000  # the QoS serves a best-effort subscriber as well
 
 

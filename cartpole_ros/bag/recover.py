@@ -264,20 +264,25 @@ def _recover_mcap_in_place(bagdir: Path, src: Path, free: int) -> RecoverResult:
             first = rec.log_time if first is None else min(first, rec.log_time)
             last = rec.log_time if last is None else max(last, rec.log_time)
     if report.clean_end:
-        raise CartpoleError(f"{bagdir}: the MCAP file is complete but metadata.yaml is missing or damaged, "
-                            f"and there is no space for a copy ({free} bytes free)")
-    cut = report.good_bytes
-    lost = report.file_size - cut
-    try:
-        with src.open("r+b") as bio:
-            bio.truncate(cut)  # frees the unfinished record's space before anything is written
-            bio.seek(cut)
-            bio.write(_MCAP_FOOTER)
-            bio.flush()
-            os.fsync(bio.fileno())
-    except OSError as exc:
-        raise CartpoleError(f"{src}: cannot end the MCAP file in place: {one_line(exc)} "
-                            f"({_free_bytes(bagdir)} bytes free)") from None
+        # Already a whole MCAP file: ended in place by an earlier call whose metadata.yaml did not
+        # fit ("free some space and run --recover again"), or a file whose metadata.yaml was lost.
+        # Nothing to cut; only metadata.yaml to write.
+        lost = 0
+        done = "the MCAP file was already complete (nothing cut)"
+    else:
+        cut = report.good_bytes
+        lost = report.file_size - cut
+        try:
+            with src.open("r+b") as bio:
+                bio.truncate(cut)  # frees the unfinished record's space before anything is written
+                bio.seek(cut)
+                bio.write(_MCAP_FOOTER)
+                bio.flush()
+                os.fsync(bio.fileno())
+        except OSError as exc:
+            raise CartpoleError(f"{src}: cannot end the MCAP file in place: {one_line(exc)} "
+                                f"({_free_bytes(bagdir)} bytes free)") from None
+        done = f"{report.stop_reason}; {lost} trailing bytes of an unfinished record cut"
     topics = []
     for cid, chan in sorted(channels.items()):
         schema = schemas.get(chan.schema_id)
@@ -300,7 +305,7 @@ def _recover_mcap_in_place(bagdir: Path, src: Path, free: int) -> RecoverResult:
         "message_count": total, "topics_with_message_count": topics, "compression_format": "",
         "compression_mode": "", "files": [{"path": src.name, "starting_time": {"nanoseconds_since_epoch": start},
                                            "duration": {"nanoseconds": duration}, "message_count": total}],
-        "custom_data": {"cartpole.recovered_in_place": f"{lost} trailing bytes of an unfinished record cut"},
+        "custom_data": {"cartpole.recovered_in_place": done},
         "ros_distro": "rosbags",
     }
     text = yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False)
@@ -316,6 +321,5 @@ def _recover_mcap_in_place(bagdir: Path, src: Path, free: int) -> RecoverResult:
         raise CartpoleError(f"{meta}: no room for it ({_free_bytes(bagdir)} bytes free, {len(text)} needed); the "
                             f"MCAP file itself was ended in place and is readable; free some space and run "
                             f"--recover again: {one_line(exc)}") from None
-    result.note = (f"MCAP file ended in place (no space for a copy: {free} bytes free): "
-                   f"{report.stop_reason}; {lost} trailing bytes of an unfinished record cut")
+    result.note = f"MCAP file ended in place (no space for a copy: {free} bytes free): {done}"
     return result
