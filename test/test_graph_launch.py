@@ -163,8 +163,10 @@ def test_demo_summary(tmp_path):
     assert summary["reference_m"] == 0.5
     assert summary["max_abs_theta_rad"] < 0.05
     assert 0 < summary["max_abs_u_v"] <= 12.0
+    # Each figure's definition is checked exactly against numpy in test_launch_summary.py; here, that
+    # the real graph's run gives them: a latency for the commands, ordered, and none of them absurd.
     lat = summary["latency_ms"]
-    assert lat["n"] > 1000 and 0 < lat["median"] < lat["p99"] < 1000
+    assert lat["n"] > 1000 and 0 < lat["median"] <= lat["p99"] <= lat["max"] < 1000
     assert summary["samples"]["true_state"] > 1000
 
 

@@ -791,8 +791,9 @@ class Launcher:
                     break
                 if self.duration is not None and self.elapsed() >= self.duration - 1e-6:
                     self.log(f"duration {self.duration:g} s reached: stopping the nodes")
-                    if self.record is not None:
-                        time.sleep(0.3)  # the last messages in flight reach the recorder
+                    # No pause for messages in flight: the nodes stop before the recorder, and a node
+                    # stops only once every reader (the recorder's too) acknowledged what it published
+                    # (nodes/main.py shut_down); the recorder then takes all it received before closing.
                     break
                 if (self.client is not None and self.client.t0 is None and self._started_at is not None
                         and time.monotonic() - self._started_at > self.options.loop_timeout):
