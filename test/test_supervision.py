@@ -556,7 +556,7 @@ def test_sigint_stops_print_no_traceback(tmp_path):
 
 def test_second_graph_refused_and_a_namespace_beside_it(tmp_path):
     env = ros_env(unique_domain_id(), ROS_LOG_DIR=str(tmp_path / "logs"))
-    first = launch(["--duration", "40"], env)
+    first = launch([], env)  # runs until stopped: rig2's whole run must fall inside it, however loaded the host
     out = Output(first)
     try:
         wait_until(lambda: out.has(LOOP_CLOSED), 90, what="the first graph's loop")
@@ -582,6 +582,8 @@ def test_second_graph_refused_and_a_namespace_beside_it(tmp_path):
         assert summary["samples"]["true_state"] == len(recorded) > 500
         assert not theta_series(bag)  # nothing of the first rig's in rig2's bag
         assert first.poll() is None  # the first graph ran on
+        first.send_signal(signal.SIGINT)
+        assert first.wait(timeout=60) == 0  # and stops cleanly when asked
     finally:
         stop(first)
 
