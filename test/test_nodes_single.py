@@ -23,6 +23,26 @@ SHIPPED = yaml.safe_load(open(PARAMS))
 TIMEOUT_NS = int(round(SHIPPED["plant_node"]["ros__parameters"]["command_timeout_s"] * 1e9))
 
 
+def _integrate_shipped(n_samples: int, act) -> dict:
+    """An independent integration of the shipped plant: stamp -> true state at each sample t_k, after which
+    ``act(sim, k)`` sets the period's voltage (and any disturbance); it returns False when it replaced the
+    period's integration itself (a reset)."""
+    from cartpole_ros.plant import PlantSimulator
+    from cartpole_ros.rig import validate_rig_dict
+
+    shared, plant = SHIPPED["/**"]["ros__parameters"], SHIPPED["plant_node"]["ros__parameters"]
+    rate, physics = plant["sensor_rate_hz"], plant["physics_rate_hz"]
+    ts_ns = int(round(1e9 / rate))
+    sim = PlantSimulator(validate_rig_dict(dict(shared["rig"]), "config/gains.yaml rig"), physics,
+                         plant["initial_state"], seed=plant["noise_seed"])
+    out = {}
+    for k in range(n_samples):
+        out[k * ts_ns] = tuple(sim.state)
+        if act(sim, k) is not False:
+            sim.step(int(round(physics / rate)))
+    return out
+
+
 def _diag_int(p, node, key):
     return int(p.diag(node).get(key, -1))
 
@@ -320,9 +340,6 @@ def test_lockstep_watchdog_cuts_at_command_timeout_in_simulated_time(tmp_path):
     an independent integration of "1 V over [0, t_c + command_timeout_s), then 0 V", bit for bit."""
     from sensor_msgs.msg import JointState
 
-    from cartpole_ros.plant import PlantSimulator
-    from cartpole_ros.rig import validate_rig_dict
-
     shared, plant = SHIPPED["/**"]["ros__parameters"], SHIPPED["plant_node"]["ros__parameters"]
     rate, physics = plant["sensor_rate_hz"], plant["physics_rate_hz"]
     ts_ns = int(round(1e9 / rate))
@@ -361,14 +378,7 @@ def test_lockstep_watchdog_cuts_at_command_timeout_in_simulated_time(tmp_path):
     assert changes == [(1, 1.0), (k_cut + 1, 0.0)], changes
 
     def integrate(k_zero: int) -> dict:
-        rig = validate_rig_dict(dict(shared["rig"]), "config/gains.yaml rig")
-        sim = PlantSimulator(rig, physics, plant["initial_state"], seed=plant["noise_seed"])
-        out = {}
-        for k in range(n_samples):
-            out[k * ts_ns] = tuple(sim.state)
-            sim.set_voltage(1.0 if k < k_zero else 0.0)
-            sim.step(int(round(physics / rate)))
-        return out
+        return _integrate_shipped(n_samples, lambda sim, k: sim.set_voltage(1.0 if k < k_zero else 0.0))
 
     expected = integrate(k_cut)
     dev = max(max(abs(a - b) for a, b in zip(truth[s], expected[s])) for s in truth)
@@ -387,9 +397,6 @@ def test_lockstep_disturbances_and_reset_land_on_the_sample_boundary(tmp_path):
     independent integration that applies each one exactly there, bit for bit, and differ from one that
     applies it a period later."""
     from sensor_msgs.msg import JointState
-
-    from cartpole_ros.plant import PlantSimulator
-    from cartpole_ros.rig import validate_rig_dict
 
     shared, plant = SHIPPED["/**"]["ros__parameters"], SHIPPED["plant_node"]["ros__parameters"]
     rate, physics = plant["sensor_rate_hz"], plant["physics_rate_hz"]
@@ -427,11 +434,7 @@ def test_lockstep_disturbances_and_reset_land_on_the_sample_boundary(tmp_path):
         assert f"at t = {k * ts_ns / 1e9:.4f} s (lockstep: before the next period)" in text, (k, text)
 
     def integrate(shift: int) -> dict:
-        rig = validate_rig_dict(dict(shared["rig"]), "config/gains.yaml rig")
-        sim = PlantSimulator(rig, physics, plant["initial_state"], seed=plant["noise_seed"])
-        out = {}
-        for k in range(n_samples):
-            out[k * ts_ns] = tuple(sim.state)
+        def act(sim, k):
             sim.set_voltage(0.0)
             if k == k_kick + shift:
                 sim.kick_pendulum(kick_rad_s)
@@ -439,9 +442,10 @@ def test_lockstep_disturbances_and_reset_land_on_the_sample_boundary(tmp_path):
                 sim.apply_cart_impulse(push_ns)
             if k == k_reset + shift:
                 sim.reset(plant["initial_state"])  # replaces this period's integration
-            else:
-                sim.step(int(round(physics / rate)))
-        return out
+                return False
+            return True
+
+        return _integrate_shipped(n_samples, act)
 
     def max_dev(expected: dict) -> float:
         return max(max(abs(a - b) for a, b in zip(truth[s], expected[s])) for s in truth)
