@@ -200,48 +200,69 @@ def test_cpu_load_beside_the_graph_60s():
 
 
 def foreign_commands(seconds: float, rate_hz: float = 200.0):
-    """A publisher process on /cartpole/voltage_cmd: 1e9 V stamped now, 12 V stamped +10 s, NaN (in turn)."""
+    """A publisher process on /cartpole/voltage_cmd: 1e9 V stamped now, 12 V stamped +10 s, NaN (in turn).
+
+    A new participant's first messages are lost until the plant's reader has matched its writer
+    (VOLATILE: nothing is kept for a reader that is not matched yet), and ``get_subscription_count``
+    only says that the *writer* has matched the reader.  So the intruder first sends NaN probes
+    every 0.1 s until the plant's own /diagnostics show ``refused_nonfinite`` > 0 -- the reader
+    has matched, seen from outside -- and only then sends the counted stream.  It prints
+    ``counted probes``; probes sent after the match are refused too, so the test subtracts all of them.
+    """
     code = f"""
 import math, time, rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from cartpole_ros import topics
 rclpy.init(); n = rclpy.create_node("intruder")
 pub = n.create_publisher(type(topics.make_voltage_cmd()), topics.VOLTAGE_CMD, topics.qos_profile())
-t = time.monotonic() + 10
-while pub.get_subscription_count() < 1 and time.monotonic() < t: time.sleep(0.05)
-msg = topics.make_voltage_cmd(); k = 0; end = time.monotonic() + {seconds}; nxt = time.monotonic()
+seen = []
+def on_diag(arr):
+    for st in arr.status:
+        if "plant_node" in st.name:
+            seen.extend(int(v.value) for v in st.values if v.key == "refused_nonfinite")
+n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, 10)
+msg = topics.make_voltage_cmd(); probes = 0; t = time.monotonic() + 60
+while not any(seen) and time.monotonic() < t:
+    pub.publish(topics.write_voltage(msg, time.time_ns(), math.nan)); probes += 1
+    rclpy.spin_once(n, timeout_sec=0.1)
+k = 0; end = time.monotonic() + {seconds}; nxt = time.monotonic()
 while time.monotonic() < end:
     case = k % 3
     volts, stamp = [(1e9, time.time_ns()), (12.0, time.time_ns() + 10_000_000_000), (math.nan, time.time_ns())][case]
     pub.publish(topics.write_voltage(msg, stamp, volts)); k += 1
     nxt += 1.0 / {rate_hz}; time.sleep(max(0.0, nxt - time.monotonic()))
-print(k, flush=True)
+print(k, probes, flush=True)
 """
 
     def beside(env):
         out = subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True, text=True,
-                             timeout=seconds + 60)
-        return int(out.stdout.split()[-1])
+                             timeout=seconds + 120)
+        assert out.returncode == 0, out.stderr[-3000:]
+        sent, probes = (int(v) for v in out.stdout.split()[-2:])
+        return sent, probes
     return beside
 
 
 def test_foreign_commands_are_refused_and_never_lock_out_the_loop():
     run = Run(14.0)(foreign_commands(5.0))
-    sent = run.beside_result
+    sent, probes = run.beside_result
     m = run.node_line("plant_node", r"(\d+) non-finite, \d+ malformed, \d+ stale, (\d+) future, (\d+) unmatched")
     nonfinite, future, unmatched = (int(v) for v in m.groups())
+    nonfinite -= probes  # at most this many of the refused NaNs were probes (see foreign_commands)
     applied = int(run.node_line("plant_node", r"(\d+) commands applied")[1])
     plant_s = float(run.node_line("plant_node", r"plant time (\S+) s")[1])  # since the loop closed
     samples = int(plant_s * 500)
-    print(f"\nsent {sent} foreign commands: {nonfinite} non-finite, {future} future, {unmatched} unmatched refused; "
+    print(f"\nsent {sent} foreign commands after {probes} NaN probes: {nonfinite} non-finite, {future} future, {unmatched} unmatched refused; "
           f"{applied} genuine commands applied of {samples} samples since the loop closed; {run.figures()}")
     old = int(run.node_line("plant_node", r"(\d+) old/duplicate ignored")[1])
     print(f"({old} old/duplicate ignored: e.g. a 1e9 V command stamped now arriving after a newer genuine one)")
     assert sent >= 500
-    # Every one delivered is refused and counted; not every one sent is delivered: the plant's
-    # voltage_cmd subscription keeps the last 10 messages (shared with the 500 Hz genuine stream),
-    # and on a loaded machine it loses the oldest when it falls behind -- measured 92 % delivered
-    # at load average ~17 (04:10); 80 % asked for, as in test_graph_reliability's message cases.
-    assert nonfinite + future + unmatched + old >= 0.8 * sent
+    # Every one delivered is refused and counted.  Once the plant's reader has matched the intruder
+    # (the probe handshake above) every one sent is delivered: beside two CPU-bound processes
+    # 978-1000 of 1000 were counted with all probes subtracted (the subtraction is the slack).
+    # Before the handshake the test lost the intruder's first ~2 s to discovery under load
+    # (600-750 of 1000 counted), which an earlier comment here blamed on the queue depth.
+    assert nonfinite + future + unmatched + old >= 0.9 * sent
     assert min(future, unmatched + old, nonfinite) >= 0.8 * sent // 3
     assert applied >= 0.9 * samples  # the genuine stream went on being applied
     assert run.faults == 0 and run.max_theta < HELD_UP_RAD, run.figures()
