@@ -100,7 +100,10 @@ def test_interrupted_run_keeps_what_finished(tmp_path: Path) -> None:
     out = tmp_path / "int"
     argv = [PYTHON, "-m", "cartpole_ros.cli", "montecarlo", "--cases", "400", "--seed", "3", "--duration", "2",
             "--step", "0.2", "--workers", "1", "--tol", "M=20%", "-o", str(out)]
-    proc = start(argv, env=dict(os.environ))
+    # SIGINT at its default in the child, as a shell gives a foreground job: an ignored SIGINT is
+    # inherited through exec (a pytest started in the background has it), and the run would then
+    # rightly go on to the end.
+    proc = start(argv, env=dict(os.environ), preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         table = out / "results.csv"
         deadline = time.monotonic() + 600
@@ -115,7 +118,8 @@ def test_interrupted_run_keeps_what_finished(tmp_path: Path) -> None:
         text, _ = proc.communicate(timeout=120)
     finally:
         stop(proc)
-    assert proc.returncode == 130, text
+    assert proc.returncode == 130, (f"exit {proc.returncode} after SIGINT (pytest's own SIGINT: "
+                                    f"{signal.getsignal(signal.SIGINT)!r})\n" + text[-3000:])
     line = next(l for l in text.splitlines() if l.startswith("interrupted:"))
     done = int(line.split()[1])
     rows = list(csv.DictReader(table.open()))
