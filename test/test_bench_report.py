@@ -58,21 +58,25 @@ def test_report_says_what_is_met_and_what_is_not(tmp_path):
 
 def test_profile_stages_are_the_differences_of_the_noted_times():
     period = 5_000_000
-    points = {p: {} for p in ("plant_cmd_in", "js_pub0", "js_pub1", "obs_in", "est_pub0", "est_pub1", "ctl_in",
-                              "cmd_pub0", "cmd_pub1", "plant_done")}
+    points = {p: {} for p in ("plant_cmd_in", "clock_pub0", "clock_pub1", "js_pub0", "js_pub1", "obs_in", "est_pub0",
+                              "est_pub1", "ctl_in", "cmd_pub0", "cmd_pub1", "plant_done")}
     t = 0
     for k in range(100):
         s = k * period
-        for p, dt in (("js_pub0", 30_000), ("js_pub1", 10_000), ("obs_in", 100_000), ("est_pub0", 20_000),
-                      ("est_pub1", 10_000), ("ctl_in", 120_000), ("cmd_pub0", 20_000), ("cmd_pub1", 10_000),
-                      ("plant_cmd_in", 140_000)):
+        # the observer's callback starts 4 us before the plant's publish call returns (the other core)
+        for p, dt in (("clock_pub0", 10_000), ("clock_pub1", 15_000), ("js_pub0", 5_000), ("obs_in", 100_000),
+                      ("js_pub1", 4_000), ("est_pub0", 16_000), ("est_pub1", 10_000), ("ctl_in", 110_000),
+                      ("cmd_pub0", 20_000), ("cmd_pub1", 10_000), ("plant_cmd_in", 130_000)):
             t += dt
             points[p][s] = t
         points["plant_done"][s] = points["js_pub1"][s] + 25_000
     st = profile.stages(points, period, skip=10)
-    want = {"plant_step": 30, "publish_js": 10, "hop_js": 100, "observer": 20, "publish_est": 10, "hop_est": 120,
-            "controller": 20, "publish_cmd": 10, "hop_cmd": 140, "plant_rest": 25, "cycle": 460}
+    want = {"plant_step": 30, "deliver_js": 100, "observer": 20, "deliver_est": 120, "controller": 20,
+            "deliver_cmd": 140, "publish_clock": 15, "publish_js": 104, "publish_est": 10, "publish_cmd": 10,
+            "plant_rest": 25, "cycle": 430}
     assert {k: round(v["p50_us"], 6) for k, v in st.items()} == want
+    # the stages on the path add up to the cycle; none is negative
+    assert sum(want[s] for s in profile.STAGES) == want["cycle"] and min(want.values()) > 0
     assert st["plant_step"]["n"] == 90
 
 
@@ -120,3 +124,16 @@ def test_a_failed_measurement_is_no_figure_and_said(monkeypatch, tmp_path):
     assert len(rows) == 12 and all(r["met"] is None for r in rows)
     text = report.format_report(opts, {"no added load": cond}, 1.0, {})
     assert "Measurements that failed (no figure): no added load: floor 500 Hz: the loop never closed" in text
+
+
+def test_lockstep_rows_stand_beside_the_lockstep_floor(tmp_path):
+    # the floor's ring ran 2000 cycles/s: 10x real time at 200 Hz, 4x at 500 Hz; no floor for the container
+    c = dict(_condition(rtf200=5.0, rtf500=2.0), lockstep_floor={"floor_lockstep_cycles_per_s": 2000.0})
+    rows = {r["target"]: r for r in report.target_rows("quiet", c)}
+    r200 = rows["lockstep, three processes, 200 Hz ≥ 10× real time"]
+    r500 = rows["lockstep, three processes, 500 Hz ≥ 5× real time"]
+    rc = rows["lockstep, composed in one process, 200 Hz ≥ 30×"]
+    assert (r200["floor"], r200["ratio"], r500["floor"], r500["ratio"]) == (10.0, 0.5, 4.0, 0.5)
+    assert rc["floor"] is None and rc["ratio"] is None
+    text = report.format_report(report.ReportOptions(output=tmp_path / "B.md"), {"quiet": c}, 60.0, {})
+    assert "| lockstep, three processes, 200 Hz ≥ 10× real time | quiet | 5.00 × | 10.00 × | 0.50 | not met |" in text

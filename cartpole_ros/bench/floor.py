@@ -63,6 +63,7 @@ EXECUTORS = ("events", "single")
 # answers to the last window samples still count (at least 20 periods).
 DRAIN_MIN_S = 0.2
 SPIN_TIMEOUT_S = 0.05
+LOCKSTEP_RESEND_S = 0.25  # as the graph's plant (nodes/plant_node.LOCKSTEP_RESEND_S)
 
 
 class FloorError(RuntimeError):
@@ -195,8 +196,12 @@ class _Plant:
     """Timer -> measurement; command -> latency.  Owns the measurement window."""
 
     def __init__(self, node, rate_hz: float, seconds: float, warmup_s: float,
-                 discovery_timeout_s: float, reuse_msg: bool):
+                 discovery_timeout_s: float, reuse_msg: bool, lockstep: bool = False):
         from sensor_msgs.msg import JointState
+
+        # lockstep: no timer; the next sample goes out the moment the command for the last one is
+        # back (as the graph's plant does in lockstep), so the ring runs as fast as rclpy carries it.
+        self.lockstep = lockstep
 
         self.node = node
         self.JointState = JointState
@@ -237,7 +242,17 @@ class _Plant:
                 and self.node.count_publishers(CMD_TOPIC) >= 1)
 
     def start_timer(self) -> None:
+        if self.lockstep:
+            self.on_timer()
+            return
         self.timer = self.node.create_timer(self.period_s, self.on_timer)
+
+    def lockstep_resend(self) -> None:
+        """Lockstep: a first sample sent before every link had matched is lost; send a new one
+        after LOCKSTEP_RESEND_S without an answer (the graph's plant re-sends the same way)."""
+        if self.lockstep and not self.finished and self.stamp_ns and self.recv_ns[-1] is None \
+                and time.monotonic_ns() - self.tick_mono_ns[-1] > LOCKSTEP_RESEND_S * 1e9:
+            self.on_timer()
 
     # -- hot path
     def on_timer(self) -> None:
@@ -269,6 +284,8 @@ class _Plant:
         self.recv_ns[k] = now
         if self.first_cmd_ns is None:
             self.first_cmd_ns = now
+        if self.lockstep and not self.finished and k == len(self.stamp_ns) - 1:
+            self.on_timer()
 
     # -- window bookkeeping (runs in the timer callback, after publishing)
     def _advance_phase(self, k: int, now: int) -> None:
@@ -282,7 +299,8 @@ class _Plant:
                 self.window_k1 = k
                 self.emit({"event": "window_end", "k": k})
         elif now - self.stamp_ns[self.window_k1] >= self.drain_ns:
-            self.timer.cancel()
+            if self.timer is not None:
+                self.timer.cancel()
             self.finished = True
 
     def ring_timeout_error(self) -> str | None:
@@ -314,6 +332,11 @@ class _Plant:
         intervals = [self.tick_mono_ns[k + 1] - self.tick_mono_ns[k] for k in range(k0, k1)]
         jitter = [abs(dt - self.period_ns) / 1e6 for dt in intervals]
         lat_ms = [v / 1e6 for v in lat]
+        if self.lockstep:
+            window_s = (self.stamp_ns[k1] - self.stamp_ns[k0]) / 1e9
+            return {"event": "result", "lockstep": True, "n": n_window, "lost": lost, "window_s": window_s,
+                    "cycles_per_s": n_window / window_s if window_s > 0 else math.nan,
+                    **spread_ms("cycle", [dt / 1e6 for dt in intervals])}
         return {
             **window_figures(self.rate_hz, (self.stamp_ns[k1] - self.stamp_ns[k0]) / 1e9, n_window, lat_ms,
                              lost, overruns, skipped),
@@ -365,7 +388,7 @@ def _fill_command(out, msg) -> None:  # noqa: ARG001
 def run_role(role: str, rate_hz: float = 500.0, seconds: float = 10.0,
              executor: str = "events", cpu_affinity: str | None = None,
              warmup_s: float = 1.0, discovery_timeout_s: float = 20.0,
-             reuse_msg: bool = False, spin: str = "once") -> int:
+             reuse_msg: bool = False, spin: str = "once", lockstep: bool = False) -> int:
     """Body of one child process.  Returns the process exit code.
 
     Pinning happens before rclpy is imported so every DDS thread inherits it.
@@ -408,7 +431,7 @@ def run_role(role: str, rate_hz: float = 500.0, seconds: float = 10.0,
     code = 0
     try:
         if role == "plant":
-            obj = _Plant(node, rate_hz, seconds, warmup_s, discovery_timeout_s, reuse_msg)
+            obj = _Plant(node, rate_hz, seconds, warmup_s, discovery_timeout_s, reuse_msg, lockstep)
         elif role == "observer":
             obj = _Relay(node, reuse_msg, MEAS_TOPIC, EST_TOPIC, JOINT_NAMES, _fill_estimate)
         else:
@@ -438,6 +461,7 @@ def run_role(role: str, rate_hz: float = 500.0, seconds: float = 10.0,
             reported = False
             while not stop["flag"]:
                 spin_step()
+                obj.lockstep_resend()
                 if not reported:
                     if obj.finished:
                         _emit(obj.result())
@@ -446,7 +470,8 @@ def run_role(role: str, rate_hz: float = 500.0, seconds: float = 10.0,
                         err = obj.ring_timeout_error()
                         if err:
                             _emit({"event": "error", "error": err})
-                            obj.timer.cancel()
+                            if obj.timer is not None:
+                                obj.timer.cancel()
                             code = 3
                             reported = True
         else:
@@ -563,7 +588,7 @@ def parse_lines(text: str) -> list[dict]:
 def run_floor(rate_hz: float, seconds: float, executor: str = "events",
               cpu_affinity=None, domain_id: int | None = None, warmup_s: float = 1.0,
               *, discovery_timeout_s: float = 20.0, grace_s: float = 3.0,
-              reuse_msg: bool = False, spin: str = "once",
+              reuse_msg: bool = False, spin: str = "once", lockstep: bool = False,
               on_started: Callable[[dict], None] | None = None,
               on_window_start: Callable[[dict], None] | None = None) -> dict:
     """Run the three-process floor ring and return its timing.
@@ -577,6 +602,9 @@ def run_floor(rate_hz: float, seconds: float, executor: str = "events",
     warmup_s            time after the first command comes back before the window.
     reuse_msg           children reuse one message object instead of building one
                         per publish (default: build one, like an ordinary node).
+    lockstep            no timer: the plant sends the next sample as soon as the last
+                        one's command is back; returns floor_lockstep_cycles_per_s and
+                        floor_lockstep_cycle_* (ms) instead of the latency figures.
     spin                'once': children loop on spin_once(timeout_sec=0.05);
                         'until': spin_until_future_complete(never, timeout_sec=0.05).
     on_started(pids), on_window_start(pids)   hooks (role -> pid), for tests.
@@ -615,6 +643,8 @@ def run_floor(rate_hz: float, seconds: float, executor: str = "events",
     if spin not in ("once", "until"):
         raise ValueError(f"unknown spin mode {spin!r} (once|until)")
     base += ["--spin", spin]
+    if lockstep:
+        base += ["--lockstep"]
 
     procs: dict[str, subprocess.Popen] = {}
     errs: dict[str, object] = {}
@@ -690,6 +720,18 @@ def run_floor(rate_hz: float, seconds: float, executor: str = "events",
             cpu_pct[role] = 100.0 * (cpu1[role] - cpu0[role]) / (t1 - t0)
         else:
             cpu_pct[role] = math.nan
+    if lockstep:
+        return {
+            "floor_scheduling": scheduling,
+            "floor_lockstep_cycles_per_s": result["cycles_per_s"],
+            "floor_lockstep_cycle_p50_ms": result["cycle_p50_ms"],
+            "floor_lockstep_cycle_p99_ms": result["cycle_p99_ms"],
+            "floor_lockstep_cycles": result["n"],
+            "floor_cpu_pct": cpu_pct,
+            "executor": executor,
+            "cpu_affinity": format_cpu_list(cpus) or None,
+            "domain_id": int(domain_id),
+        }
     return {
         "floor_scheduling": scheduling,
         "floor_p50_ms": result["p50_ms"],
@@ -745,6 +787,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "or spin_until_future_complete(never, timeout)")
     p.add_argument("--reuse-msg", action="store_true",
                    help="reuse one message object per publisher instead of building one")
+    p.add_argument("--lockstep", action="store_true",
+                   help="no timer: the next sample as soon as the last command is back (the lockstep floor)")
     return p
 
 
@@ -754,11 +798,11 @@ def main(argv: list[str] | None = None) -> int:
         return run_role(args.role, rate_hz=args.rate, seconds=args.seconds,
                         executor=args.executor, cpu_affinity=args.cpu_affinity,
                         warmup_s=args.warmup, discovery_timeout_s=args.discovery_timeout,
-                        reuse_msg=args.reuse_msg, spin=args.spin)
+                        reuse_msg=args.reuse_msg, spin=args.spin, lockstep=args.lockstep)
     return print_json_result("bench floor", lambda: run_floor(
         args.rate, args.seconds, executor=args.executor, cpu_affinity=args.cpu_affinity,
         domain_id=args.domain_id, warmup_s=args.warmup, discovery_timeout_s=args.discovery_timeout,
-        reuse_msg=args.reuse_msg, spin=args.spin), (FloorError, ValueError))
+        reuse_msg=args.reuse_msg, spin=args.spin, lockstep=args.lockstep), (FloorError, ValueError))
 
 if __name__ == "__main__":
     sys.exit(main())

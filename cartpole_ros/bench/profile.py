@@ -12,22 +12,28 @@ process of the machine) at the loop's hand-over points, keyed by the sample's st
 * ``ctl_in``          the controller's estimate callback starts;
 * ``cmd_pub0/1``      around the controller's ``publish`` of /cartpole/voltage_cmd.
 
-Stages of sample k (lockstep: one after the other, their sum is the cycle):
+* ``clock_pub0/1``    around the plant's ``publish`` of /clock (lockstep).
+
+Stages of sample k on the loop's path (lockstep: one after the other, their sum is the cycle).
+Each runs from one process's hand-over to the next one's callback, so none can be negative:
+a subscriber's callback may start *before* the publisher's ``publish`` call has returned (the
+other process runs on the other core as soon as the data is in shared memory), so the time of
+a ``publish`` call is given beside the path, not on it.
 
 ====================  =================================================================
-``plant_step``        plant_cmd_in(k-1) -> js_pub0(k): command checks, one period of RK4, latch
-``publish_js``        js_pub0 -> js_pub1: serialise + hand joint_states to DDS
-``hop_js``            js_pub1 -> obs_in: DDS delivery + waking the observer's executor
+``plant_step``        plant_cmd_in(k-1) -> js_pub0(k): command checks, one period of RK4, the
+                      /clock publish (lockstep, published first by default), latch
+``deliver_js``        js_pub0 -> obs_in: serialise, hand to DDS, wake the observer's executor
 ``observer``          obs_in -> est_pub0: checks + the observer update (maths ~1 µs)
-``publish_est``       est_pub0 -> est_pub1
-``hop_est``           est_pub1 -> ctl_in
+``deliver_est``       est_pub0 -> ctl_in
 ``controller``        ctl_in -> cmd_pub0
-``publish_cmd``       cmd_pub0 -> cmd_pub1
-``hop_cmd``           cmd_pub1 -> plant_cmd_in(k)
+``deliver_cmd``       cmd_pub0 -> plant_cmd_in(k)
 ====================  =================================================================
 
-and, beside the path, ``plant_rest`` (js_pub1 -> plant_done: the plant's other publishes of
-the sample, which it makes while the observer works).  Each stage is given as median and mean
+and, beside the path: ``publish_js``, ``publish_est``, ``publish_cmd``, ``publish_clock``
+(the duration of each ``publish`` call in the publishing process) and ``plant_rest``
+(js_pub1 -> plant_done: the plant's other publishes of the sample, made while the observer
+works).  Each stage is given as median and mean
 µs over the samples after the warm-up.  The notes themselves cost ~0.3 µs each (two
 perf_counter_ns calls and a list append per hand-over point); a profiled run is a separate
 run from the speed runs, so the speed figures carry none of it.
@@ -46,13 +52,14 @@ from pathlib import Path
 from cartpole_ros.statistics import percentile
 
 PROFILE_DIR_ENV = "CARTPOLE_BENCH_PROFILE_DIR"
-STAGES = ("plant_step", "publish_js", "hop_js", "observer", "publish_est", "hop_est", "controller",
-          "publish_cmd", "hop_cmd")
-BESIDE = ("plant_rest",)
+STAGES = ("plant_step", "deliver_js", "observer", "deliver_est", "controller", "deliver_cmd")
+BESIDE = ("publish_clock", "publish_js", "publish_est", "publish_cmd", "plant_rest")
 _STAGE_POINTS = {
-    "publish_js": ("js_pub0", "js_pub1"), "hop_js": ("js_pub1", "obs_in"), "observer": ("obs_in", "est_pub0"),
-    "publish_est": ("est_pub0", "est_pub1"), "hop_est": ("est_pub1", "ctl_in"), "controller": ("ctl_in", "cmd_pub0"),
-    "publish_cmd": ("cmd_pub0", "cmd_pub1"), "hop_cmd": ("cmd_pub1", "plant_cmd_in"),
+    "deliver_js": ("js_pub0", "obs_in"), "observer": ("obs_in", "est_pub0"),
+    "deliver_est": ("est_pub0", "ctl_in"), "controller": ("ctl_in", "cmd_pub0"),
+    "deliver_cmd": ("cmd_pub0", "plant_cmd_in"),
+    "publish_clock": ("clock_pub0", "clock_pub1"), "publish_js": ("js_pub0", "js_pub1"),
+    "publish_est": ("est_pub0", "est_pub1"), "publish_cmd": ("cmd_pub0", "cmd_pub1"),
     "plant_rest": ("js_pub1", "plant_done"),
 }
 
@@ -84,8 +91,9 @@ class _Notes:
 class _TimedPublisher:
     """A publisher whose ``publish`` notes the time before and after (stamp of the message)."""
 
-    def __init__(self, inner, notes: _Notes, before: str | None, after: str):
+    def __init__(self, inner, notes: _Notes, before: str | None, after: str, also_after: str | None = None):
         self._inner, self._notes, self._before, self._after = inner, notes, before, after
+        self._also_after = also_after
 
     def publish(self, msg) -> None:
         t0 = time.perf_counter_ns()
@@ -97,6 +105,8 @@ class _TimedPublisher:
         if self._before:
             self._notes.note(self._before, stamp, t0)
         self._notes.note(self._after, stamp, t1)
+        if self._also_after:
+            self._notes.note(self._also_after, stamp, t1)
 
     def __getattr__(self, name):
         return getattr(self._inner, name)
@@ -114,10 +124,13 @@ def profiled(cls, role: str):
             if role == "plant":
                 self._js_pub = _TimedPublisher(self._js_pub, n, "js_pub0", "js_pub1")
                 last = "_clock_pub" if getattr(self, "lockstep", False) and not self._ls_clock_first else "_av_pub"
-                for attr in ("_ts_pub", "_av_pub", "_clock_pub"):
+                for attr in ("_ts_pub", "_av_pub"):
                     pub = getattr(self, attr, None)
                     if pub is not None:
                         setattr(self, attr, _TimedPublisher(pub, n, None, "plant_done" if attr == last else attr))
+                if getattr(self, "_clock_pub", None) is not None:
+                    self._clock_pub = _TimedPublisher(self._clock_pub, n, "clock_pub0", "clock_pub1",
+                                                      also_after="plant_done" if last == "_clock_pub" else None)
             elif role == "observer":
                 self._est_pub = _TimedPublisher(self._est_pub, n, "est_pub0", "est_pub1")
             else:

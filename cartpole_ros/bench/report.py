@@ -6,7 +6,10 @@ at its start is in the report), then with ``load`` CPU-bound processes beside it
 
 * at 500 Hz and at 1 kHz: the floor (three bare rclpy processes, the graph's scheduling), then
   the real three-process graph in real time, each over ``seconds``;
-* lockstep, three processes at 200 Hz and 500 Hz, and composed in one process at 200 Hz;
+* lockstep, three processes at 200 Hz and 500 Hz, and composed in one process at 200 Hz, beside
+  the lockstep floor: the floor's three bare processes with no timer, each sample sent the moment
+  the last command is back, over 10 s; its cycles per second / rate is the real-time factor the
+  bare rclpy ring reaches at that rate (the floor of the three-process lockstep rows);
 * without added load only: the per-stage profile of a three-process lockstep run at 200 Hz with the levers
   off ("before": the plant's /clock after the sample, as before issue 13) and on ("after").
 
@@ -36,6 +39,7 @@ T_LOCKSTEP_200 = 10.0
 T_LOCKSTEP_500 = 5.0
 T_COMPOSED_200 = 30.0
 T_JITTER_P99_US = 50.0
+LOCKSTEP_FLOOR_S = 10.0  # wall seconds of the lockstep floor's window
 NODES = ("plant", "observer", "controller")
 
 
@@ -105,6 +109,11 @@ def measure_condition(opts: ReportOptions, load: int, with_profile: bool) -> dic
                 "period_jitter_p50_us": 1e3 * graph["graph_period_jitter_p50_ms"],
                 "background_cpu_pct": graph["background_cpu_pct"],
             }
+        say(f"[load {load}] lockstep floor, 10 s")
+        lsf = attempt("lockstep floor", lambda: run_floor(
+            500.0, LOCKSTEP_FLOOR_S, executor=opts.executor, cpu_affinity=opts.cpu_affinity,
+            domain_id=opts.domain_id, warmup_s=opts.warmup_s, lockstep=True))
+        out["lockstep_floor"] = lsf or {"floor_lockstep_cycles_per_s": math.nan}
         for composed, rate in ((False, 200.0), (False, 500.0), (True, 200.0)):
             name = f"lockstep{'_composed' if composed else ''}_{rate:g}hz"
             say(f"[load {load}] {name}, {opts.lockstep_seconds:g} simulated s")
@@ -185,13 +194,17 @@ def target_rows(cond: str, c: dict) -> list[dict]:
         rows.append(_row(f"1 kHz: pendulum held (max \\|θ\\| < {T1K_THETA_HELD_RAD:g} rad, 1 kHz design)", cond,
                          g1["max_abs_theta_rad"], None, None, lt(g1["max_abs_theta_rad"], T1K_THETA_HELD_RAD), "rad",
                          ".4f"))
-    for key, label, bound in (("lockstep_200hz", "lockstep, three processes, 200 Hz ≥ 10× real time", T_LOCKSTEP_200),
-                              ("lockstep_500hz", "lockstep, three processes, 500 Hz ≥ 5× real time", T_LOCKSTEP_500),
-                              ("lockstep_composed_200hz", "lockstep, composed in one process, 200 Hz ≥ 30×",
-                               T_COMPOSED_200)):
+    cycles = c.get("lockstep_floor", {}).get("floor_lockstep_cycles_per_s", math.nan)
+    for key, label, bound, rate in (
+            ("lockstep_200hz", "lockstep, three processes, 200 Hz ≥ 10× real time", T_LOCKSTEP_200, 200.0),
+            ("lockstep_500hz", "lockstep, three processes, 500 Hz ≥ 5× real time", T_LOCKSTEP_500, 500.0),
+            ("lockstep_composed_200hz", "lockstep, composed in one process, 200 Hz ≥ 30×", T_COMPOSED_200, None)):
         if key in c:
             v = c[key]["rtf"]
-            rows.append(_row(label, cond, v, None, None, (v >= bound) if _finite(v) else None, "×", ".2f"))
+            # the bare ring's real-time factor at this rate (no floor for the one-process container)
+            fl = cycles / rate if rate and "lockstep_floor" in c else None
+            rows.append(_row(label, cond, v, fl, ratio(v, fl) if fl is not None else None,
+                             (v >= bound) if _finite(v) else None, "×", ".2f"))
     return rows
 
 
@@ -224,7 +237,10 @@ def format_report(opts: ReportOptions, conditions: dict[str, dict], wall_s: floa
         "",
         "The floor is three bare rclpy processes relaying the graph's message types around the same ring "
         "(`cartpole_ros/bench/floor.py`), at the graph's scheduling (SCHED_FIFO when permitted; its "
-        "`floor_scheduling` is in the JSON below). Lockstep has no floor. That lockstep bags stay byte-identical "
+        "`floor_scheduling` is in the JSON below). The lockstep floor is the same three processes with no timer: "
+        "each sample goes out the moment the last command is back; its cycles per second divided by the rate is "
+        "the real-time factor the bare rclpy ring reaches (the floor of the three-process lockstep rows; the "
+        "one-process container has none). That lockstep bags stay byte-identical "
         "run to run and equal to `simulate()` is checked by tests (test_rigs_graph.py, test_nodes_lockstep.py, "
         "test_montecarlo_graph.py), not here; that the 1 kHz graph holds the pendulum also by "
         "test_graph_1khz.py (judged from a recorded bag).",
@@ -256,8 +272,11 @@ def format_report(opts: ReportOptions, conditions: dict[str, dict], wall_s: floa
             "Measured inside the real nodes by `cartpole_ros/bench/profile.py` (hand-over points noted with "
             "`perf_counter_ns`, one clock for all processes), first condition only. *Before*: the plant publishes "
             "/clock after the sample (`lockstep_clock_first:=false`, the order before issue 13); *after*: the "
-            "defaults. `cycle` is one sample to the next (its median is not the sum of the medians); "
-            "`plant_rest` is beside the path (the plant's other publishes while the observer works). "
+            "defaults. Each stage on the path runs from one process's hand-over to the next one's callback "
+            "(`deliver_*`: from the `publish` call to the receiver's callback), so none is negative; the `publish` "
+            "calls themselves and `plant_rest` (the plant's other publishes while the observer works) are beside "
+            "the path: a receiver may start before the publisher's call has returned. `cycle` is one sample to the "
+            "next (its median is not the sum of the medians). "
             f"Real-time factor of these profiled runs: before {_cell(quiet.get('profile_before_rtf'), '.2f')}×, "
             f"after {_cell(quiet.get('profile_after_rtf'), '.2f')}×.",
             "",

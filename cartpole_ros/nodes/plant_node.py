@@ -640,7 +640,7 @@ class PlantNode(NodeMixin, Node):
         self._ls_sent = time.perf_counter_ns()
         # /clock t_k is never ahead of sample k (the nodes' checks need no more).  Published first
         # (default), the observer's and controller's time-source callbacks run while they wait for
-        # sample k / estimate k instead of delaying them (bench.profile: hop_js, hop_est).
+        # sample k / estimate k instead of delaying them (bench.profile: deliver_js, deliver_est).
         c = self._clock_msg.clock
         c.sec, c.nanosec = divmod(t_ns, topics.NS)
         clock_first = self._ls_clock_first
