@@ -82,6 +82,22 @@ def processes():
             stop(proc)
 
 
+def wait_while_progressing(predicate, progress, stall_s: float, interval: float = 0.1, what: str = "condition"):
+    """Poll ``predicate`` until truthy, for as long as ``progress()`` keeps changing: fail only when it
+    has stood still for ``stall_s`` (a loaded machine is slow, not stuck; a stuck loop is caught)."""
+    last, since = progress(), time.monotonic()
+    while True:
+        value = predicate()
+        if value:
+            return value
+        now_progress = progress()
+        if now_progress != last:
+            last, since = now_progress, time.monotonic()
+        elif time.monotonic() - since > stall_s:
+            raise AssertionError(f"no progress for {stall_s:.1f} s (at {last!r}) waiting for {what}")
+        time.sleep(interval)
+
+
 def wait_until(predicate, timeout: float, interval: float = 0.05, what: str = "condition"):
     """Poll ``predicate`` until truthy; raise AssertionError naming ``what`` on timeout."""
     deadline = time.monotonic() + timeout

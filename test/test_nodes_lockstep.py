@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import yaml
 
-from rosgraph import REPO, wait_until
+from rosgraph import REPO, wait_until, wait_while_progressing
 from test_nodes_support import PARAMS, graph, probe, summary
 
 from cartpole_ros import topics
@@ -75,8 +75,12 @@ def run_lockstep(tmp_path, duration: float = DURATION_S, container: bool = False
         res = p.set_parameters("plant_node", paused=False)
         assert res[0].successful, res[0].reason
         try:
-            wait_until(lambda: all(len(p.records[t]) >= n for t in RECORDED), 40, interval=0.1,
-                       what=f"{n} samples of each topic")
+            # No wall-clock bound on the whole run (beside two CPU-bound processes, SCHED_OTHER, the
+            # single executor made 4028 of 5001 samples in 40 s): it fails only when no message came
+            # for 15 s, longer than the plant's lockstep_timeout_s, so a stuck loop is still caught.
+            wait_while_progressing(lambda: all(len(p.records[t]) >= n for t in RECORDED),
+                                   lambda: sum(len(p.records[t]) for t in RECORDED), 15.0,
+                                   what=f"{n} samples of each topic")
         except AssertionError as exc:
             counts = {t: len(p.records[t]) for t in RECORDED}
             logs = "\n".join(f"--- {k}\n{g.log(k)[-2500:]}" for k in g.logs)
