@@ -154,8 +154,11 @@ class Thresholds:
         """A loaded host delays and drops periods of a correct driver (other processes at the same
         real-time priority, 2 cores shared by several test graphs): the mean rate may fall to half and
         the p99 jitter is the host's, not the driver's.  What stays a property of the driver is the rate
-        it runs at when it runs -- the median interval, held to the same 3 %."""
-        return cls(rate_tolerance=0.5, jitter_p99_periods=math.inf, gap_fraction=0.5)
+        it runs at when it runs -- the median interval, held to 10 %: a host so loaded that a correct
+        driver's cycle takes longer than its period stretches most intervals (a CI run: median 2.062 ms
+        at 500 Hz, 3.1 %), while a driver at 80 % of its declared rate is 25 % off and one publishing
+        every other sample 100 %."""
+        return cls(rate_tolerance=0.5, period_tolerance=0.10, jitter_p99_periods=math.inf, gap_fraction=0.5)
 
 
 @dataclass

@@ -11,7 +11,12 @@ While the graph runs (e.g. ``cartpole launch --duration 30``) it
     first sample it receives (wall-clock stamps), or 0 when the stamps are
     simulated time from 0 (the graph in lockstep);
   * publishes /cartpole/reference (std_msgs/Float64) = STEP metres once t >= AT
-    (default 0.5 m at 3 s), after the controller's subscription has matched;
+    (default 0.5 m at 3 s), after the controller's subscription has matched, and
+    again every REPUBLISH_S of sample time, as a setpoint source holding its value
+    does: a writer sees the reader matched before the reader has matched the writer,
+    and a volatile sample sent in between is lost (seen beside two CPU-bound
+    processes: the step never reached the controller).  The tests read the sample
+    from which the controller used it from the loop itself, not from this time;
   * watches /cartpole/joint_states, /cartpole/voltage_cmd, /cartpole/state_estimate,
     /cartpole/true_state and /cartpole/reference;
   * ends when the graph stops publishing (no sample for --idle s), at --duration
@@ -54,6 +59,7 @@ VOLTAGE = "/cartpole/voltage_cmd"
 ESTIMATE = "/cartpole/state_estimate"
 TRUE_STATE = "/cartpole/true_state"
 REFERENCE = "/cartpole/reference"
+REPUBLISH_S = 0.1  # s of sample time between publications of the held reference
 WATCHED = ("joint_states", "voltage_cmd", "state_estimate", "true_state")
 SIM_TIME_LIMIT_NS = 10**8 * 10**9  # stamps below ~3 years are simulated time, not the wall clock
 
@@ -71,6 +77,7 @@ class Checker:
         self.last_sample_wall: float | None = None
         self.published_at: float | None = None
         self.published_wall: float | None = None
+        self.last_published_t: float | None = None
         self.counts = {k: 0 for k in (*WATCHED, "reference")}
         self.meas: list[tuple] = []  # (stamp_ns, x, theta)
         self.cmd: list[tuple] = []  # (stamp_ns, u, receive wall time - stamp)
@@ -141,11 +148,13 @@ class Checker:
         self.refs.append((time.time(), msg.data))
 
     def maybe_publish(self):
-        if self.step is None:
+        if self.step is None or self.t0_ns is None or self.last_t < self.at:
             return
-        if self.published_at is None and self.t0_ns is not None and self.last_t >= self.at:
-            if self.pub.get_subscription_count() > 0:
-                self.pub.publish(Float64(data=float(self.step)))
+        due = self.last_published_t is None or self.last_t >= self.last_published_t + REPUBLISH_S
+        if due and self.pub.get_subscription_count() > 0:
+            self.pub.publish(Float64(data=float(self.step)))
+            self.last_published_t = self.last_t
+            if self.published_at is None:
                 self.published_at = self.last_t
                 self.published_wall = time.time()
 

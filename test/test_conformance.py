@@ -3,7 +3,7 @@ process against a running driver), parametrised over drivers; and the mutation t
 broken driver per fault, each failing the matching named check.
 
 Every check is asserted.  Timing: the suite runs with ``--loaded-host`` here (these tests run on shared and
-CI machines): ``rate_jitter`` then holds the median sample period to 3 % of the declared one and lets the mean
+CI machines): ``rate_jitter`` then holds the median sample period to 10 % of the declared one and lets the mean
 rate fall to half, for the periods a loaded host drops (docs/hardware.md#the-conformance-suite); the
 ``wrong_rate`` mutation shows that it still fails a driver running at the wrong rate.
 """

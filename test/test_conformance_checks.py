@@ -60,6 +60,13 @@ def test_rate_on_a_loaded_host_judges_the_median_period():
     for rec in (slow, halves):
         r = C.check_rate_jitter(rec, C.Thresholds.loaded())
         assert not r.passed and "median period off" in r.figure, r.figure
+    # A host too loaded for the driver's cycle to fit its period stretches the intervals: the CI run's
+    # 2.062 ms passes the loaded limits (10 %), not the rig computer's (3 %); 11 % fails both.
+    stretched = record(n=1000, stamp=lambda k: T0 + k * 2_062_000)
+    assert C.check_rate_jitter(stretched, C.Thresholds.loaded()).passed
+    assert not C.check_rate_jitter(stretched, C.Thresholds()).passed
+    too_slow = record(n=1000, stamp=lambda k: T0 + k * 2_220_000)
+    assert "median period off" in C.check_rate_jitter(too_slow, C.Thresholds.loaded()).figure
 
 
 def test_resolution_grid():

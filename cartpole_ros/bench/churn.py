@@ -24,18 +24,23 @@ import time
 
 KINDS = ("param_get", "param_dump", "node_info", "echo_once", "hz")
 DISCOVERY_S = 1.0  # the CLI without a daemon spins about this long before it answers
+# How long a client waits for what it needs (a service, a node's endpoints, a first message), from its
+# node's creation.  A user at a terminal waits some seconds, and on a loaded host a new participant needs
+# them: beside two CPU-bound processes, clients that gave up after 2-3 s left 12 of 32 unanswered.
+PATIENCE_S = 10.0
 NODES = ("/plant_node", "/observer_node", "/controller_node")
 
 
-def _call(node, srv_type, name: str, request, timeout: float = 2.0):
+def _call(node, srv_type, name: str, request, until: float):
+    """The service's answer, or None when ``until`` (monotonic time) passes first."""
     import rclpy
 
     cli = node.create_client(srv_type, name)
     try:
-        if not cli.wait_for_service(timeout_sec=timeout):
+        if not cli.wait_for_service(timeout_sec=max(0.0, until - time.monotonic())):
             return None
         fut = cli.call_async(request)
-        rclpy.spin_until_future_complete(node, fut, timeout_sec=timeout)
+        rclpy.spin_until_future_complete(node, fut, timeout_sec=max(0.1, until - time.monotonic()))
         return fut.result()
     finally:
         node.destroy_client(cli)
@@ -48,6 +53,7 @@ def client(kind: str, target: str = "/controller_node", ns: str = "/cartpole") -
     rclpy.init()
     node = Node(f"churn_{kind}_{os.getpid()}")
     ok = False
+    until = time.monotonic() + PATIENCE_S
     try:
         t_end = time.monotonic() + DISCOVERY_S
         while time.monotonic() < t_end:
@@ -57,22 +63,15 @@ def client(kind: str, target: str = "/controller_node", ns: str = "/cartpole") -
 
             names = ["K"]
             if kind == "param_dump":
-                res = _call(node, ListParameters, f"{target}/list_parameters", ListParameters.Request())
+                res = _call(node, ListParameters, f"{target}/list_parameters", ListParameters.Request(), until)
                 names = list(res.result.names) if res is not None else []
-            res = _call(node, GetParameters, f"{target}/get_parameters", GetParameters.Request(names=names))
+            res = _call(node, GetParameters, f"{target}/get_parameters", GetParameters.Request(names=names), until)
             ok = res is not None and len(res.values) == len(names) > 0
         elif kind == "node_info":
-            ok = True
-            for n in NODES:
-                name = n.lstrip("/")
-                try:
-                    pubs = node.get_publisher_names_and_types_by_node(name, "/")
-                    node.get_subscriber_names_and_types_by_node(name, "/")
-                    node.get_service_names_and_types_by_node(name, "/")
-                    node.get_client_names_and_types_by_node(name, "/")
-                except Exception:  # noqa: BLE001 - node not (yet) discovered: what ros2 node info reports
-                    pubs = []
-                ok = ok and bool(pubs)
+            while not ok and time.monotonic() < until:
+                ok = all(_node_info(node, n.lstrip("/")) for n in NODES)
+                if not ok:
+                    rclpy.spin_once(node, timeout_sec=0.05)
             node.get_topic_names_and_types()
         elif kind in ("echo_once", "hz"):
             from sensor_msgs.msg import JointState
@@ -82,9 +81,12 @@ def client(kind: str, target: str = "/controller_node", ns: str = "/cartpole") -
             got = []
             # ros2 topic echo/hz use the publisher's QoS when they can: reliable here
             node.create_subscription(JointState, f"{ns}/joint_states", got.append, topics.qos_profile())
-            t_end = time.monotonic() + (2.0 if kind == "hz" else 3.0)
-            while time.monotonic() < t_end and not (kind == "echo_once" and got):
+            while time.monotonic() < until and not got:
                 rclpy.spin_once(node, timeout_sec=0.05)
+            if kind == "hz" and got:  # then counts for a while, as ros2 topic hz prints a rate
+                t_end = time.monotonic() + 2.0
+                while time.monotonic() < t_end:
+                    rclpy.spin_once(node, timeout_sec=0.05)
             ok = bool(got)
         else:
             print(f"churn: unknown client kind {kind!r}", file=sys.stderr)
@@ -93,6 +95,18 @@ def client(kind: str, target: str = "/controller_node", ns: str = "/cartpole") -
         node.destroy_node()
         rclpy.try_shutdown()
     return 0 if ok else 1
+
+
+def _node_info(node, name: str) -> bool:
+    """What ``ros2 node info`` lists; False while the node (or its publishers) is not discovered yet."""
+    try:
+        pubs = node.get_publisher_names_and_types_by_node(name, "/")
+        node.get_subscriber_names_and_types_by_node(name, "/")
+        node.get_service_names_and_types_by_node(name, "/")
+        node.get_client_names_and_types_by_node(name, "/")
+    except Exception:  # noqa: BLE001 - node not (yet) discovered: what ros2 node info reports
+        return False
+    return bool(pubs)
 
 
 def run(seconds: float, every: float, kinds=KINDS, log=None) -> dict:
@@ -120,7 +134,7 @@ def run(seconds: float, every: float, kinds=KINDS, log=None) -> dict:
                     done.append(p.returncode)
                     by_kind[p.kind][1] += p.returncode == 0
             procs = [p for p in procs if p.returncode is None]
-        deadline = time.monotonic() + 15.0
+        deadline = time.monotonic() + PATIENCE_S + 5.0
         for p in procs:
             try:
                 done.append(p.wait(timeout=max(0.1, deadline - time.monotonic())))
