@@ -1,0 +1,70 @@
+"""Every test module ends every process it started (the developers' brief): checked from outside.
+
+At the start of the session a marker goes into the environment; every process a test starts inherits it
+(``rosgraph.ros_env`` copies ``os.environ``, as does ``subprocess`` without ``env``).  When a module's
+tests and fixtures are done, any live process still carrying this session's marker was left behind: it is
+killed (its whole process group) and the module errors, naming the command line.  A leftover process at
+SCHED_FIFO beside the next module's graph is a load no test asked for (a full run beside two CPU-bound
+processes saw the serial rig's loop at 27 % overruns and 19.0 mm mean error, where the same test alone
+beside the same two processes ended 6.9 and 7.6 mm off; this check is how such a cause is shown or ruled
+out).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+MARKER = "CARTPOLE_TEST_SESSION"
+_TOKEN = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
+os.environ[MARKER] = _TOKEN
+_NEEDLE = f"{MARKER}={_TOKEN}".encode()
+
+
+def _leftovers() -> list[tuple[int, str]]:
+    """(pid, command line) of live processes (not zombies) carrying this session's marker, pytest excluded."""
+    found = []
+    me = os.getpid()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == me:
+            continue
+        try:
+            if _NEEDLE not in (entry / "environ").read_bytes().split(b"\0"):
+                continue
+            stat = (entry / "stat").read_text()
+            if stat[stat.rfind(")") + 2] in "ZX":
+                continue
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+        found.append((int(entry.name), cmd))
+    return found
+
+
+def _kill(pids) -> None:
+    for pid in pids:
+        for kill in (lambda: os.killpg(os.getpgid(pid), signal.SIGKILL), lambda: os.kill(pid, signal.SIGKILL)):
+            try:
+                kill()
+            except (OSError, ProcessLookupError):
+                pass
+
+
+@pytest.fixture(scope="module", autouse=True)
+def no_process_left_behind(request):
+    yield
+    # A process being stopped may take a moment to exit after its group was signalled.
+    deadline = time.monotonic() + 5.0
+    left = _leftovers()
+    while left and time.monotonic() < deadline:
+        time.sleep(0.1)
+        left = _leftovers()
+    if left:
+        _kill(pid for pid, _ in left)
+        lines = "\n".join(f"  pid {pid}: {cmd[:300]}" for pid, cmd in left)
+        pytest.fail(f"{request.node.name} left {len(left)} process(es) running (killed now):\n{lines}", pytrace=False)
