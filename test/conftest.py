@@ -24,6 +24,9 @@ MARKER = "CARTPOLE_TEST_SESSION"
 _TOKEN = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
 os.environ[MARKER] = _TOKEN
 _NEEDLE = f"{MARKER}={_TOKEN}".encode()
+# Started by pytest's own process (multiprocessing, used by an in-process Dask cluster): it lives as long
+# as pytest does, by design, and is nobody's leftover.
+PYTEST_HELPERS = ("multiprocessing.resource_tracker", "multiprocessing.forkserver")
 
 
 def _leftovers() -> list[tuple[int, str]]:
@@ -42,17 +45,24 @@ def _leftovers() -> list[tuple[int, str]]:
             cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
         except OSError:  # gone meanwhile, or not ours to read
             continue
+        parent = int(stat[stat.rfind(")") + 2:].split()[1])
+        if parent == me and any(helper in cmd for helper in PYTEST_HELPERS):
+            continue
         found.append((int(entry.name), cmd))
     return found
 
 
 def _kill(pids) -> None:
+    """SIGKILL each process and, when it leads a group of its own, that group (never pytest's own group)."""
+    ours = os.getpgrp()
     for pid in pids:
-        for kill in (lambda: os.killpg(os.getpgid(pid), signal.SIGKILL), lambda: os.kill(pid, signal.SIGKILL)):
-            try:
-                kill()
-            except (OSError, ProcessLookupError):
-                pass
+        try:
+            group = os.getpgid(pid)
+            if group != ours:
+                os.killpg(group, signal.SIGKILL)
+            os.kill(pid, signal.SIGKILL)
+        except OSError:  # already gone
+            pass
 
 
 @pytest.fixture(scope="module", autouse=True)
