@@ -6,10 +6,17 @@
 * QoS: each topic is published with the reliability/durability its recorded
   publishers offered (:func:`cartpole_ros.bag.qos.publisher_qos`).
 * Discovery: a player publishes whether or not anyone listens, but before the
-  first message it waits (at most ``wait`` seconds, default 3) until some
-  subscriber is matched and every subscriber seen in the graph is matched, so
-  the first messages are not lost when someone is listening.  With nobody
-  listening it starts after ``wait``.  At the end it waits (at most 2 s) for
+  first message it waits (at most ``wait`` seconds, default 3) until every
+  topic it plays (and ``/clock``) has a matched subscriber and every subscriber
+  seen in the graph is matched, so the first messages are not lost when someone
+  is listening.  "Some topic matched" is not enough: a listener's readers are
+  discovered one by one, and playback that started on the first match lost the
+  first 2-7 messages of a topic whose reader came tens of ms later (1 in ~4 runs
+  of test_bag_play).  Then MATCH_GRACE_S more: discovery is also asymmetric,
+  the writer sees a reader matched before that reader has matched the writer,
+  and a volatile reader never gets what was sent in between (with every topic
+  matched and no grace, the first 1-4 of 300 messages were still lost in 2 of
+  10 runs).  When some topic has no subscriber it starts after ``wait``.  At the end it waits (at most 2 s) for
   reliable subscribers to acknowledge the last messages.
 * ``clock_hz``: also publish ``/clock`` (rosgraph_msgs/Clock) at that rate with
   the bag time of the playback cursor; a recorded ``/clock`` is then not replayed.
@@ -43,7 +50,10 @@ class PlayOptions:
     remaps: tuple[str, ...] = ()  # "FROM:=TO"
     clock_hz: float | None = None
     wait: float = 3.0
-    depth: int = 100
+    # Publisher history: a reader that matches late is repaired from it (docs/bags.md "Playing"): with 100,
+    # a reader matched ~0.9 s after the start lost the first 72 of 300 messages; 2000 is ~4 s at 500 Hz,
+    # as the launcher's loop publishers (qos_overrides ... depth 2000).
+    depth: int = 2000
     progress: bool | None = None  # None: only when stdout is a terminal
 
 
@@ -118,13 +128,16 @@ def _validate(options: PlayOptions) -> tuple[BagReader, dict[str, str]]:
     return bag, remaps
 
 
+MATCH_GRACE_S = 0.5  # s after the writers' match, for the readers' side of it (module doc)
+
+
 def _wait_for_subscribers(node: Any, outs: list[_Out], wait: float, stop: threading.Event) -> bool:
-    """True when some subscriber is matched and every one in the graph is (bounded)."""
+    """True when every topic has a matched subscriber and every one in the graph is matched (bounded)."""
     deadline = time.monotonic() + wait
     while not stop.is_set():
         matched = [o.publisher.get_subscription_count() for o in outs]
         in_graph = [node.count_subscribers(o.name) for o in outs]
-        if any(matched) and all(m >= g for m, g in zip(matched, in_graph)):
+        if all(matched) and all(m >= g for m, g in zip(matched, in_graph)):
             return True
         if time.monotonic() >= deadline:
             return False
@@ -173,10 +186,21 @@ def run_player(options: PlayOptions, out: TextIO = sys.stdout, err: TextIO = sys
                 clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, qosmod.publisher_qos([], 10))
             all_outs = list(outs.values())
             if all_outs:
-                matched = _wait_for_subscribers(node, all_outs, options.wait, stop.event)
+                # /clock too: its first messages carry the bag's start time.
+                waited = all_outs + ([_Out(CLOCK_TOPIC, CLOCK_TOPIC, clock_pub)] if clock_pub is not None else [])
+                matched = _wait_for_subscribers(node, waited, options.wait, stop.event)
+                if matched:
+                    _sleep_until(time.monotonic() + MATCH_GRACE_S, stop.event)
+                alone = [o.name for o in waited if o.publisher.get_subscription_count() == 0]
+                if matched:
+                    state = "subscribers matched"
+                elif alone:
+                    state = f"no subscriber matched in {options.wait:g} s on {', '.join(alone)}"
+                else:
+                    state = f"not every subscriber in the graph matched in {options.wait:g} s"
                 print(
                     "cartpole play: "
-                    + ("subscribers matched" if matched else f"no subscriber matched in {options.wait:g} s")
+                    + state
                     + f"; playing on {where}",
                     file=err,
                     flush=True,
@@ -190,8 +214,8 @@ def run_player(options: PlayOptions, out: TextIO = sys.stdout, err: TextIO = sys
             _play(bag, options, outs, clock_pub, progress, stop.event)
             progress.end()
             elapsed = time.monotonic() - started
-            for o in all_outs:
-                o.publisher.wait_for_all_acked(Duration(seconds=2.0))
+            for pub in [o.publisher for o in all_outs] + ([clock_pub] if clock_pub is not None else []):
+                pub.wait_for_all_acked(Duration(seconds=2.0))
             node.destroy_node()
         finally:
             rclpy.try_shutdown(context=context)
