@@ -84,6 +84,11 @@ def _play_and_count(
     return counter, clocks, player
 
 
+def _indices(counter: _Counter) -> list[int]:
+    """The bag index of each message received, in arrival order (message i has x = 0.01 i)."""
+    return [round(m.position[0] / 0.01) for m in counter.msgs]
+
+
 def _timing(counter: _Counter, expected: int, hz: float, rate: float) -> tuple[float, float]:
     """(fraction delivered, relative error of the playback speed).
 
@@ -94,17 +99,17 @@ def _timing(counter: _Counter, expected: int, hz: float, rate: float) -> tuple[f
     import numpy as np
 
     got = len(counter.times)
-    bag_s = np.array([round(m.position[0] / 0.01) / hz for m in counter.msgs])
+    order = _indices(counter)
+    bag_s = np.array(order) / hz
     arrival_s = (np.array(counter.times) - counter.times[0]) / 1e9
     slope = np.polyfit(bag_s, arrival_s, 1)[0]  # wall seconds per bag second; 1 / rate ideally
     err = slope * rate - 1.0
-    order = [round(m.position[0] / 0.01) for m in counter.msgs]
     if order[:3] != [0, 1, 2]:
         t = counter.times
-        print(f"first arrivals (index, ms after the first): {[(i, round((ti - t[0]) / 1e6, 2)) for i, ti in zip(order[:6], t[:6])]}"
-              f"; index 0 arrived {order.index(0) if 0 in order else None}th")
-    seen = set(order)
-    missing = sorted(set(range(expected)) - seen)
+        first = [(i, round((ti - t[0]) / 1e6, 2)) for i, ti in zip(order[:6], t[:6])]
+        print(f"first arrivals (index, ms after the first): {first}; "
+              + (f"index 0 arrived as number {order.index(0)}" if 0 in order else "index 0 never arrived"))
+    missing = sorted(set(range(expected)) - set(order))
     print(f"rate {rate}: delivered {got}/{expected}, {slope:.5f} wall s per bag s ({100 * err:+.2f} %)"
           + (f"; missing message indices {missing[:20]}{' ...' if len(missing) > 20 else ''}" if missing else ""))
     return got / expected, err
@@ -137,7 +142,7 @@ def test_play_timing(tmp_path: Path, rate: float) -> None:
     # what was sent in between (docs/bags.md "Playing": with the player waiting for every topic matched and
     # 0.5 s more, the first 5 of 300 were still lost in 1 of 10 quiet runs, 1-7 in 4 of 20 before).  So the
     # share delivered is asked at 95 % (it was 98 %, which such a run missed), and the rest exactly.
-    index = [round(m.position[0] / 0.01) for m in counter.msgs]
+    index = _indices(counter)
     assert index == list(range(index[0], n)), f"not every message from the first received ({index[0]}) on, in order"
     assert delivered >= 0.95, f"the first {index[0]} of {n} messages lost"
     if rate == 1.0:

@@ -16,8 +16,9 @@
   the writer sees a reader matched before that reader has matched the writer,
   and a volatile reader never gets what was sent in between (with every topic
   matched and no grace, the first 1-4 of 300 messages were still lost in 2 of
-  10 runs).  When some topic has no subscriber it starts after ``wait``.  At the end it waits (at most 2 s) for
-  reliable subscribers to acknowledge the last messages.
+  10 runs).  When some topic has no subscriber it starts after ``wait``.  At the
+  end it waits (at most 2 s) for reliable subscribers to acknowledge the last
+  messages.
 * ``clock_hz``: also publish ``/clock`` (rosgraph_msgs/Clock) at that rate with
   the bag time of the playback cursor; a recorded ``/clock`` is then not replayed.
 """
@@ -185,9 +186,9 @@ def run_player(options: PlayOptions, out: TextIO = sys.stdout, err: TextIO = sys
 
                 clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, qosmod.publisher_qos([], 10))
             all_outs = list(outs.values())
+            # /clock too: its first messages carry the bag's start time, its last the end.
+            waited = all_outs + ([_Out(CLOCK_TOPIC, CLOCK_TOPIC, clock_pub)] if clock_pub is not None else [])
             if all_outs:
-                # /clock too: its first messages carry the bag's start time.
-                waited = all_outs + ([_Out(CLOCK_TOPIC, CLOCK_TOPIC, clock_pub)] if clock_pub is not None else [])
                 matched = _wait_for_subscribers(node, waited, options.wait, stop.event)
                 if matched:
                     _sleep_until(time.monotonic() + MATCH_GRACE_S, stop.event)
@@ -214,8 +215,8 @@ def run_player(options: PlayOptions, out: TextIO = sys.stdout, err: TextIO = sys
             _play(bag, options, outs, clock_pub, progress, stop.event)
             progress.end()
             elapsed = time.monotonic() - started
-            for pub in [o.publisher for o in all_outs] + ([clock_pub] if clock_pub is not None else []):
-                pub.wait_for_all_acked(Duration(seconds=2.0))
+            for o in waited:
+                o.publisher.wait_for_all_acked(Duration(seconds=2.0))
             node.destroy_node()
         finally:
             rclpy.try_shutdown(context=context)
