@@ -207,6 +207,31 @@ def test_discovery_range_default_and_user_value_and_cpu_affinity(standin):
     assert f"cpus [{all_cpus[0]}]" in out.getvalue()
 
 
+def test_auto_cpu_avoids_the_cpu_of_another_graphs_nodes():
+    """'auto' pins to the lowest allowed CPU, unless another launcher's nodes (processes with the
+    launcher's CARTPOLE_PARENT_PID in their environment) are pinned to it: then the next one.
+    A pinned process without the marker is not a rig node and does not count."""
+    allowed = sorted(os.sched_getaffinity(0))
+    env = dict(os.environ)
+    env.pop("CARTPOLE_PARENT_PID", None)
+    plain = subprocess.Popen(["sleep", "60"], env=env)
+    marked = []
+    try:
+        os.sched_setaffinity(plain.pid, {allowed[0]})
+        assert parse_cpu_affinity("auto") == {allowed[0]}
+        for _ in range(3):  # a graph's three nodes on the lowest CPU
+            proc = subprocess.Popen(["sleep", "60"], env={**env, "CARTPOLE_PARENT_PID": "1"})
+            marked.append(proc)
+            os.sched_setaffinity(proc.pid, {allowed[0]})
+        expected = allowed[1] if len(allowed) > 1 else allowed[0]
+        assert parse_cpu_affinity("auto") == {expected}
+    finally:
+        for proc in (plain, *marked):
+            proc.kill()
+            proc.wait()
+    assert parse_cpu_affinity("auto") == {allowed[0]}
+
+
 def test_node_command_line(tmp_path):
     launcher = Launcher(lockstep=True, duration=5, node_params={"plant": {"initial_state": [0.0, 0.05, 0.0, 0.0], "noise_seed": 3}})
     params = str(default_params_path().resolve())

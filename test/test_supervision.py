@@ -568,13 +568,27 @@ def test_second_graph_refused_and_a_namespace_beside_it(tmp_path):
         assert "a rig graph is already running in the default namespace" in second.stderr
         assert "[launch] started" not in second.stdout
         bag = tmp_path / "rig2_bag"
-        rig2 = subprocess.run([*CARTPOLE, "launch", "--namespace", "rig2", "--duration", "4", "--record", str(bag),
-                               "--summary", "--json"],
-                              env=env, cwd=REPO, capture_output=True, text=True, timeout=180)
-        assert rig2.returncode == 0, rig2.stdout[-3000:] + rig2.stderr
+        rig2 = launch(["--namespace", "rig2", "--duration", "4", "--record", str(bag), "--summary", "--json"], env)
+        rig2_out = Output(rig2)
+        try:
+            # The default pinning ('auto') puts rig2's nodes beside the first graph's, not onto its
+            # CPU (both on one CPU of a 2-core machine lost rig2's pendulum in CI): read from /proc.
+            wait_until(lambda: set(NODES) <= set(rig2_out.pids()), 90, what="rig2's three nodes started")
+            first_cpus = {n: os.sched_getaffinity(out.pids()[n][0]) for n in NODES}
+            rig2_cpus = {n: os.sched_getaffinity(rig2_out.pids()[n][0]) for n in NODES}
+            print("CPUs: first graph", first_cpus, "rig2", rig2_cpus)
+            first_cpu, = set(map(frozenset, first_cpus.values()))  # one CPU for the first graph's nodes
+            assert len(first_cpu) == 1 and len(set(map(frozenset, rig2_cpus.values()))) == 1
+            if len(os.sched_getaffinity(0)) > 1:
+                assert not first_cpu & set().union(*rig2_cpus.values())
+            status = rig2.wait(timeout=180)
+            rig2_out.join()
+        finally:
+            stop(rig2)
+        assert status == 0, rig2_out.text()[-3000:]
         import json
 
-        summary = json.loads(rig2.stdout.strip().splitlines()[-1])
+        summary = json.loads(rig2_out.lines[-1])
         print("rig2:", {k: summary.get(k) for k in ("max_abs_theta_rad", "samples", "source")})
         assert summary["max_abs_theta_rad"] < THETA_HELD and summary["samples"]["voltage_cmd"] > 500
         # the summary is the bag's (the namespaced topics), checked against rosbags' reading of it

@@ -188,7 +188,9 @@ def resolve_cpus(text: str | None) -> set[int] | None:
         return None
     allowed = os.sched_getaffinity(0)
     if text.strip().lower() == "auto":
-        return {min(allowed)}
+        from cartpole_ros.launch.options import auto_cpu
+
+        return {auto_cpu(allowed)}
     try:
         cpus = parse_cpu_list(text)
     except ValueError as exc:

@@ -40,7 +40,8 @@ def add_launch_arguments(p: argparse.ArgumentParser, duration_default: float | N
                    "reference_schedule (simulated time: repeatable runs). Refused beyond the rail less the controller's reference_margin_m (0.2 m)")
     p.add_argument("--cpu-affinity", metavar="LIST", default="auto",
                    help="pin the node processes to these CPUs (e.g. 0, 0-1), or 'none'; default 'auto': all "
-                   "nodes on one CPU, the lowest allowed (on a 2-core machine: p99 sample->command latency "
+                   "nodes on one CPU, the lowest allowed that holds the fewest nodes of other graphs on this machine (a "
+                   "second rig's graph goes beside the first, not onto its CPU; on a 2-core machine: p99 sample->command latency "
                    "1.9 vs 2.9 ms, late commands 0.8 vs 2.0 %%, 13 %% less CPU than unpinned; medians of 10 runs each)")
     p.add_argument("--rt-priority", metavar="N", type=_rt_priority, default=None,
                    help="SCHED_FIFO priority of every node's threads, 1..99, or 0 for normal scheduling "

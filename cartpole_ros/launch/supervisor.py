@@ -120,7 +120,8 @@ def owned_topics(nodes: Iterable[str]) -> tuple[str, ...]:
 RESET_CALL_TIMEOUT_S = 3.0
 STANDBY_START_PRIORITY = 1  # SCHED_FIFO of a standby making its node (processes.raise_to_fifo)
 # Default CPU pinning of the node processes: "auto" = all three on one CPU, the
-# lowest this process may use ("none" = no pinning).  Measured on the 2-core
+# lowest this process may use that no other graph's nodes are pinned to (options.auto_cpu;
+# "none" = no pinning).  Measured on the 2-core
 # machine, real time, 10 s runs of the three nodes with other developers' load
 # (load average 1.2-2.7), 10 runs each, medians (range):
 #   not pinned:    sample->command p50 0.81 ms (0.72-1.09), p99 2.9 ms (2.0-12.7),
@@ -165,7 +166,7 @@ class LaunchOptions:
     node_params : {"plant": {"initial_state": [0, 0.02, 0, 0]}, ...} extra ``-p`` overrides
     reference_steps : ReferenceSteps published on /cartpole/reference by the graph client
     cpu_affinity : CPU list ("0", {0}) the node processes are pinned to; "auto" = one CPU,
-        the lowest allowed; None / "none" = no pinning (the recorder is never pinned)
+        the allowed one with the fewest nodes of other graphs on this machine, lowest on a tie; None / "none" = no pinning (the recorder is never pinned)
     env : environment of the processes (default: os.environ)
     output : stream for the prefixed lines (default sys.stdout)
     grace : seconds a node gets to exit after SIGINT before SIGTERM/SIGKILL
