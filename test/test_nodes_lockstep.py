@@ -193,10 +193,10 @@ def _bag_sample_indices(bag, topic: str, rate_hz: float = 500.0) -> list[int]:
 
 
 def _recorded_run_with_a_stall(tmp_path, victim: str, stall_s: float, until_stop: bool, duration: float = 1.0,
-                               after_s: float = 0.0):
+                               after_s: float = 0.0, resume_after_stop_s: float = 1.0):
     """`cartpole launch --lockstep --duration D --record`; ``victim`` (recorder, observer_node...) is
-    SIGSTOPped ``after_s`` after the plant's release for ``stall_s`` (``until_stop``: until 1 s after the
-    nodes were told to stop).  Returns (bag, launcher output)."""
+    SIGSTOPped ``after_s`` after the plant's release for ``stall_s`` (``until_stop``: until
+    ``resume_after_stop_s`` after the nodes were told to stop).  Returns (bag, launcher output)."""
     import os
     import re
     import signal
@@ -221,7 +221,7 @@ def _recorded_run_with_a_stall(tmp_path, victim: str, stall_s: float, until_stop
                     time.sleep(stall_s)
                     os.kill(pid, signal.SIGCONT)
             if until_stop and "stopping the nodes" in line and stalled:
-                time.sleep(1.0)  # the nodes are stopping while the victim cannot read
+                time.sleep(resume_after_stop_s)  # the nodes are stopping while the victim cannot read
                 os.kill(pid, signal.SIGCONT)
         proc.wait(timeout=60)
     except BaseException:
@@ -251,6 +251,20 @@ def test_recorded_lockstep_loses_nothing_when_the_recorder_stalls(tmp_path):
         got = set(_bag_sample_indices(Path(bag), topic))
         assert got == set(range(n)), (topic, f"{len(got)} of {n} samples", sorted(set(range(n)) - got)[:10],
                                       out[-3000:])
+
+
+def test_a_recorder_slow_to_close_is_waited_for_not_killed(tmp_path):
+    """The recorder cannot run from the plant's release until 9 s after the nodes were told to stop
+    (the launcher's --grace is 5 s, SIGTERM 2 s more): the launcher waits for it (RECORDER_GRACE_S)
+    instead of killing it, and the bag is closed and readable (rosbags).  (What it holds is what it
+    got: the nodes wait 2 s for its acknowledgements, then go -- a reader stalled longer misses the
+    end, see test_recorded_lockstep_loses_nothing_when_the_recorder_stalls for 1 s.)"""
+    from pathlib import Path
+
+    bag, out = _recorded_run_with_a_stall(tmp_path, "recorder", 0.0, until_stop=True, resume_after_stop_s=9.0)
+    assert "recorder did not exit" not in out and (Path(bag) / "metadata.yaml").is_file(), out[-3000:]
+    got = _bag_sample_indices(Path(bag), topics.JOINT_STATES)
+    assert got and sorted(got) == list(range(len(got))), (len(got), out[-3000:])  # a prefix, in order
 
 
 def test_a_stalled_observer_costs_a_lockstep_bag_no_duplicate(tmp_path):

@@ -31,6 +31,7 @@
 from __future__ import annotations
 
 import errno
+import faulthandler
 import json
 import os
 import shutil
@@ -59,6 +60,7 @@ from cartpole_ros.internals import storage_file, subscription_handle, take_seria
 
 DEFAULT_PREFIX = topics.NAMESPACE + "/"
 DEFAULT_EXTRA = (topics.CLOCK, topics.DIAGNOSTICS)
+CLOSING_REPORT_S = 10.0  # s after the stop: still closing -> the stacks on stderr (faulthandler)
 
 # Types of the topic contract (docs/interfaces.md), so --wait-for can subscribe
 # before the publisher exists.
@@ -389,6 +391,9 @@ def run_recorder(
                 recorder = Recorder(node, writer, options, log)
                 log.info(f"recording to {options.output} ({options.storage}) on {where}")
                 _loop(recorder, writer, options, stop.event, log, where)
+                # Closing normally takes well under a second: if it has not ended in
+                # CLOSING_REPORT_S, say where it is (all threads' stacks on stderr), and go on.
+                faulthandler.dump_traceback_later(CLOSING_REPORT_S, exit=False, file=sys.stderr)
                 recorder.finish()
                 if recorder.total == 0:
                     log.info("warning: no messages recorded"
@@ -397,6 +402,7 @@ def run_recorder(
             finally:
                 node.destroy_node()
         except BaseException as exc:
+            faulthandler.cancel_dump_traceback_later()
             if isinstance(exc, OSError) and exc.errno in NO_SPACE:
                 _abandon(writer)  # nothing more fits: no summary, no metadata.yaml; the file stays readable
                 raise CartpoleError(disk_full_line(options.output, exc, getattr(recorder, "total", None))) from None
@@ -411,6 +417,7 @@ def run_recorder(
             rclpy.try_shutdown(context=context)
         try:
             writer.close()
+            faulthandler.cancel_dump_traceback_later()
         except OSError as exc:
             _abandon(writer)
             if exc.errno in NO_SPACE:

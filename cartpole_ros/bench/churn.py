@@ -29,6 +29,10 @@ DISCOVERY_S = 1.0  # the CLI without a daemon spins about this long before it an
 # them: beside two CPU-bound processes, clients that gave up after 2-3 s left 12 of 32 unanswered.
 PATIENCE_S = 10.0
 NODES = ("/plant_node", "/observer_node", "/controller_node")
+# After the last start, how long the run waits for the clients still running.  Each ends by itself
+# (PATIENCE_S from its node's creation), but on a loaded host starting Python and rclpy takes
+# seconds before that clock starts; only a client still running after this is killed (unfinished).
+FINISH_S = 60.0
 
 
 def _call(node, srv_type, name: str, request, until: float):
@@ -134,7 +138,7 @@ def run(seconds: float, every: float, kinds=KINDS, log=None) -> dict:
                     done.append(p.returncode)
                     by_kind[p.kind][1] += p.returncode == 0
             procs = [p for p in procs if p.returncode is None]
-        deadline = time.monotonic() + PATIENCE_S + 5.0
+        deadline = time.monotonic() + FINISH_S
         for p in procs:
             try:
                 done.append(p.wait(timeout=max(0.1, deadline - time.monotonic())))
@@ -149,7 +153,8 @@ def run(seconds: float, every: float, kinds=KINDS, log=None) -> dict:
                 except ProcessLookupError:
                     pass
                 p.wait()
-    return {"clients": started, "answered": done.count(0), "seconds": seconds, "every_s": every,
+    return {"clients": started, "answered": done.count(0), "gave_up": len(done) - done.count(0),
+            "unfinished": started - len(done), "seconds": seconds, "every_s": every,
             "by_kind": {k: {"started": v[0], "answered": v[1]} for k, v in by_kind.items()}}
 
 

@@ -38,7 +38,7 @@ RECORD_PUBLISHER_DEPTH = 2000
 RECORD_SUBSCRIBER_DEPTH = 5000  # the recorder's queue (taken every 10 ms)
 # Loop publishers per role (what the recorder waits for; /clock only in lockstep).
 LOOP_PUBLISHERS = {
-    "plant": (topics.JOINT_STATES, topics.TRUE_STATE),
+    "plant": (topics.JOINT_STATES, topics.TRUE_STATE, topics.APPLIED_VOLTAGE),
     "observer": (topics.STATE_ESTIMATE,),
     "controller": (topics.VOLTAGE_CMD,),
 }
@@ -70,12 +70,15 @@ class RecordSpec:
 
 
 def loop_topics(role: str, lockstep: bool, resolve: Callable[[str], str] = lambda t: t,
-                simulator: bool = True) -> tuple[str, ...]:
+                simulator: bool = True, plant_node: bool = True) -> tuple[str, ...]:
     """The loop topics ``role`` publishes (resolved in the run's namespace); a rig that is not the
-    simulator has no true state."""
+    simulator has no true state; a third-party driver (not ``plant_node``) is not assumed to
+    publish the applied-voltage readback."""
     names = LOOP_PUBLISHERS.get(role, ())
     if role == "plant" and not simulator:
         names = tuple(t for t in names if t != topics.TRUE_STATE)
+    if role == "plant" and not plant_node:
+        names = tuple(t for t in names if t != topics.APPLIED_VOLTAGE)
     if role == "plant" and lockstep:
         names = (*names, topics.CLOCK)
     return tuple(resolve(t) for t in names)

@@ -95,6 +95,10 @@ def _in_namespace(topic: str, namespace: str = "/") -> str:
 in_namespace = getattr(topics, "in_namespace", _in_namespace)
 NODE_MODULE = "cartpole_ros.nodes.{}_node"
 DEFAULT_GRACE_S = 5.0
+# The recorder holds the run's data: after the nodes have stopped it gets at least this long to
+# take what is queued and close the bag (a second Ctrl-C cuts it short).  In one full test run
+# beside two CPU-bound processes it was still closing 7 s after SIGINT and was killed.
+RECORDER_GRACE_S = 30.0
 STANDBY_ENV = "CARTPOLE_STANDBY"  # nodes/common.py: stand by until "go" on stdin
 STOP_AT_ENV = "CARTPOLE_STOP_AT"  # wall-clock deadline (s since the epoch) the nodes hold by themselves
 STOP_AT_SLACK_S = 10.0
@@ -364,7 +368,8 @@ class Launcher:
 
     def _loop_topics(self, short: str) -> tuple[str, ...]:
         return recording.loop_topics(short, self.lockstep, self.resolve,
-                                     simulator=self.options.plant.kind == "sim")
+                                     simulator=self.options.plant.kind == "sim",
+                                     plant_node=self.options.plant.kind != "exec")
 
     def _holds_plant(self) -> bool:
         """Whether the plant can be held (``paused``) until the recorder listens: plant_node can, a
@@ -970,7 +975,8 @@ class Launcher:
         spares, self._standby = list(self._standby.values()), {}
         stop_children(spares, self.grace, lambda _text: None, hurry)  # never part of the run
         running = [c for c in others if not c.exited()]
-        clean_others = stop_children(others, self.grace, self.log, hurry)
+        clean_others = stop_children(others, max(self.grace, RECORDER_GRACE_S) if self.record else self.grace,
+                                     self.log, hurry)
         if any(c.essential for c in others):
             clean &= clean_others
         for c in running:
