@@ -300,7 +300,7 @@ def test_launch_record_plumbing(tmp_path: Path) -> None:
                         remaps={"controller": {"/cartpole/state_estimate": "/cartpole/true_state"}})
     plant = launcher.node_argv("plant")
     assert "paused:=true" in plant and "duration_s:=3.0" in plant
-    for topic in ("/cartpole/joint_states", "/cartpole/true_state", "/clock"):
+    for topic in ("/cartpole/joint_states", "/cartpole/true_state", "/cartpole/applied_voltage", "/clock"):
         assert f"qos_overrides.{topic}.publisher.depth:=2000" in plant
     ctl = launcher.node_argv("controller")
     assert "qos_overrides./cartpole/voltage_cmd.publisher.depth:=2000" in ctl
@@ -308,7 +308,7 @@ def test_launch_record_plumbing(tmp_path: Path) -> None:
     launcher._record_ready = tmp_path / "ready.json"
     rec = launcher.recorder_argv()
     assert rec[rec.index("--ready-when") + 1] == "matched"
-    assert set(rec[rec.index("--wait-for") + 1].split(",")) == {*LOOP_TOPICS, "/clock"}
+    assert set(rec[rec.index("--wait-for") + 1].split(",")) == {*LOOP_TOPICS, "/cartpole/applied_voltage", "/clock"}
 
     params = launcher.write_params(tmp_path / "params.yaml")
     doc = yaml.safe_load(params.read_text())
