@@ -417,12 +417,13 @@ def run_recorder(
             rclpy.try_shutdown(context=context)
         try:
             writer.close()
-            faulthandler.cancel_dump_traceback_later()
         except OSError as exc:
             _abandon(writer)
             if exc.errno in NO_SPACE:
                 raise CartpoleError(disk_full_line(options.output, exc, recorder.total)) from None
             raise CartpoleError(f"{options.output}: closing the bag failed: {one_line(exc)}") from None
+        finally:
+            faulthandler.cancel_dump_traceback_later()
     elapsed = time.monotonic() - started
     counts = recorder.counts()
     print_counts(out, f"recorded {sum(counts.values())} messages in {elapsed:.1f} s to {options.output}",

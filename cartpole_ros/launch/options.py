@@ -69,37 +69,6 @@ def parse_reference_step(text: str) -> ReferenceStep:
     return ReferenceStep(value, at)
 
 
-# Set by the launcher in every process it starts (nodes/lifetime.py reads it): how a launcher
-# finds the loop nodes of other graphs running on this machine.
-LAUNCHED_BY_ENV = b"CARTPOLE_PARENT_PID="
-
-
-def pinned_rig_nodes(proc: str = "/proc") -> dict[int, int]:
-    """{CPU: number of processes started by a cartpole launcher that are pinned to that one CPU}.
-
-    Reads every process this user may read (``/proc/PID/environ``); others are not counted."""
-    counts: dict[int, int] = {}
-    try:
-        pids = [int(e) for e in os.listdir(proc) if e.isdigit()]
-    except OSError:
-        return counts
-    me = os.getpid()
-    for pid in pids:
-        if pid == me:
-            continue
-        try:
-            with open(f"{proc}/{pid}/environ", "rb") as f:
-                if not any(v.startswith(LAUNCHED_BY_ENV) for v in f.read().split(b"\0")):
-                    continue
-            cpus = os.sched_getaffinity(pid)
-        except OSError:
-            continue  # gone meanwhile, or another user's
-        if len(cpus) == 1:
-            (cpu,) = cpus
-            counts[cpu] = counts.get(cpu, 0) + 1
-    return counts
-
-
 def auto_cpu(allowed: Iterable[int] | None = None, occupied: dict[int, int] | None = None) -> int:
     """The CPU ``--cpu-affinity auto`` pins a graph's nodes to: of the CPUs this process may use,
     the one with the fewest nodes of other graphs on this machine already pinned to it, the lowest
@@ -107,7 +76,10 @@ def auto_cpu(allowed: Iterable[int] | None = None, occupied: dict[int, int] | No
     goes beside the first rather than onto its CPU (two 500 Hz graphs on one CPU of a 2-core
     machine lost the pendulum in CI)."""
     allowed = sorted(os.sched_getaffinity(0) if allowed is None else allowed)
-    occupied = pinned_rig_nodes() if occupied is None else occupied
+    if occupied is None:
+        from cartpole_ros.launch.processes import pinned_rig_nodes  # (processes imports this module)
+
+        occupied = pinned_rig_nodes()
     return min(allowed, key=lambda cpu: (occupied.get(cpu, 0), cpu))
 
 

@@ -125,6 +125,33 @@ def spawn(name: str, role: str, argv: Sequence[str], env: Mapping[str, str], ess
     return Child(name, role, list(argv), proc, essential=essential)
 
 
+def pinned_rig_nodes(proc: str = "/proc") -> dict[int, int]:
+    """{CPU: number of processes started by a cartpole launcher (:data:`PARENT_PID_ENV` in their
+    environment: the loop nodes of other graphs on this machine) that are pinned to that one CPU}.
+
+    Reads every process this user may read (``/proc/PID/environ``); others are not counted."""
+    marker = f"{PARENT_PID_ENV}=".encode()
+    counts: dict[int, int] = {}
+    try:
+        pids = [int(e) for e in os.listdir(proc) if e.isdigit()]
+    except OSError:
+        return counts
+    for pid in pids:
+        if pid == os.getpid():
+            continue
+        try:
+            with open(f"{proc}/{pid}/environ", "rb") as f:
+                if not any(v.startswith(marker) for v in f.read().split(b"\0")):
+                    continue
+            cpus = os.sched_getaffinity(pid)
+        except OSError:
+            continue  # gone meanwhile, or another user's
+        if len(cpus) == 1:
+            (cpu,) = cpus
+            counts[cpu] = counts.get(cpu, 0) + 1
+    return counts
+
+
 def raise_to_fifo(pid: int, priority: int) -> str | None:
     """Every thread of process ``pid`` at SCHED_FIFO ``priority``; None, or why not (nothing changed).
 

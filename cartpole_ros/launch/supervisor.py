@@ -170,7 +170,8 @@ class LaunchOptions:
     node_params : {"plant": {"initial_state": [0, 0.02, 0, 0]}, ...} extra ``-p`` overrides
     reference_steps : ReferenceSteps published on /cartpole/reference by the graph client
     cpu_affinity : CPU list ("0", {0}) the node processes are pinned to; "auto" = one CPU,
-        the allowed one with the fewest nodes of other graphs on this machine, lowest on a tie; None / "none" = no pinning (the recorder is never pinned)
+        the allowed one with the fewest nodes of other graphs on this machine, lowest on a tie;
+        None / "none" = no pinning (the recorder is never pinned)
     env : environment of the processes (default: os.environ)
     output : stream for the prefixed lines (default sys.stdout)
     grace : seconds a node gets to exit after SIGINT before SIGTERM/SIGKILL
