@@ -18,6 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_bag_support import DOMAINS, Child, cli, joint_state, ros_node, wait_until  # noqa: E402
 
 from cartpole_ros.bag.reader import open_bag  # noqa: E402
+from cartpole_ros.launch.processes import STACK_DUMP_SIGNAL, catches  # noqa: E402
 
 N = 200
 JS = "/cartpole/joint_states"
@@ -169,6 +170,8 @@ def test_ready_before_publisher(tmp_path: Path) -> None:
         try:
             wait_until(ready.exists, 30, "ready file with no publisher yet", rec)
             assert json.loads(ready.read_text())["topics"] == [JS]
+            # the launcher's SIGUSR1 before a SIGKILL dumps its stacks (faulthandler), not kills it
+            assert catches(rec.proc.pid, STACK_DUMP_SIGNAL)
             (js_pub, _ref) = _publishers(node, depth=10)  # the contract QoS
             wait_until(lambda: js_pub.get_subscription_count() >= 1, 30, "publisher matched", rec)
             wait_until(lambda: f"matched {JS}: 1 publisher" in rec.stderr, 30, "recorder matched", rec)

@@ -45,6 +45,15 @@ STANDIN = textwrap.dedent(
     print(f"out {name} pid {os.getpid()}", flush=True)
     print(f"err {name}", file=sys.stderr, flush=True)
     print(f"env {os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')} cpus {sorted(os.sched_getaffinity(0))}", flush=True)
+    if mode == "stuck":  # deaf to SIGINT/SIGTERM, blocked in a read, with faulthandler on SIGUSR1
+        import faulthandler
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        def blocked_in_a_read():
+            r, w = os.pipe()
+            os.read(r, 1)
+        blocked_in_a_read()
     t = time.time()
     while not stop:
         time.sleep(0.01)
@@ -136,6 +145,24 @@ def test_node_ignoring_sigint_is_killed_after_grace(standin):
     assert "controller_node did not exit after SIGINT: sending SIGTERM" in text
     assert "controller_node did not exit after SIGTERM: sending SIGKILL" in text
     assert not any(_alive(pid) for pid in launcher.pids.values())
+
+
+def test_a_process_that_will_not_stop_says_where_it_is_stuck_before_it_is_killed(standin):
+    """Before the SIGKILL the launcher logs each thread's state and kernel wait (read from /proc,
+    from outside) and, for a process that registered faulthandler on SIGUSR1 (the recorder does),
+    its Python stacks: the stand-in's are those of a read of a pipe nobody writes."""
+    launcher, out = _launcher(standin, {"plant": "ok", "controller": "stuck"}, duration=2.0, grace=0.5)
+    assert launcher.run() == 1
+    text = out.getvalue()
+    pid = launcher.pids["controller_node"]
+    report = [ln for ln in text.splitlines() if ln.startswith(f"[launch] controller_node thread {pid} ")]
+    assert report, text
+    assert "state S" in report[0] and "pipe_read" in report[0], report  # the kernel: asleep in a pipe read
+    assert "in blocked_in_a_read" in text, text  # its own Python stack, via SIGUSR1
+    assert text.index(report[0]) < text.index("controller_node did not exit after SIGTERM: sending SIGKILL")
+    # a process with no SIGUSR1 handler is not sent one (its default action would kill it)
+    assert "[launch] plant_node thread" not in text
+    assert not any(_alive(p) for p in launcher.pids.values())
 
 
 def test_grandchildren_are_cleaned_up(standin):

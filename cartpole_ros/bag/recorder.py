@@ -35,6 +35,7 @@ import faulthandler
 import json
 import os
 import shutil
+import signal
 import sys
 import threading
 import time
@@ -61,6 +62,7 @@ from cartpole_ros.internals import storage_file, subscription_handle, take_seria
 DEFAULT_PREFIX = topics.NAMESPACE + "/"
 DEFAULT_EXTRA = (topics.CLOCK, topics.DIAGNOSTICS)
 CLOSING_REPORT_S = 10.0  # s after the stop: still closing -> the stacks on stderr (faulthandler)
+STACK_DUMP_SIGNAL = signal.SIGUSR1  # the same as cartpole_ros.launch.processes.STACK_DUMP_SIGNAL
 
 # Types of the topic contract (docs/interfaces.md), so --wait-for can subscribe
 # before the publisher exists.
@@ -379,6 +381,9 @@ def run_recorder(
         options.ready_file.unlink()
     writer = open_writer(options.output, options.storage, "record")
     started = time.monotonic()
+    # A launcher about to kill this process for not stopping sends STACK_DUMP_SIGNAL first:
+    # every thread's Python stack reaches the log, even with the main thread stuck in C.
+    faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)
     recorder = None
     with StopFlag() as stop:
         context = Context()
@@ -424,6 +429,7 @@ def run_recorder(
             raise CartpoleError(f"{options.output}: closing the bag failed: {one_line(exc)}") from None
         finally:
             faulthandler.cancel_dump_traceback_later()
+    faulthandler.unregister(STACK_DUMP_SIGNAL)
     elapsed = time.monotonic() - started
     counts = recorder.counts()
     print_counts(out, f"recorded {sum(counts.values())} messages in {elapsed:.1f} s to {options.output}",

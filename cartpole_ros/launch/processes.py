@@ -204,6 +204,46 @@ def sigint_held(pid: int) -> bool:
     return False
 
 
+STACK_DUMP_SIGNAL = signal.SIGUSR1  # faulthandler.register()ed by the recorder: its Python stacks
+
+
+def catches(pid: int, sig: int) -> bool:
+    """Process ``pid`` has a handler for ``sig`` (/proc/PID/status SigCgt)."""
+    try:
+        for line in open(f"/proc/{pid}/status", encoding="ascii"):
+            if line.startswith("SigCgt:"):
+                return bool(int(line.split()[1], 16) & (1 << (sig - 1)))
+    except (OSError, ValueError, IndexError):
+        pass
+    return False
+
+
+def threads_report(pid: int, frames: int = 4) -> list[str]:
+    """One line per thread of ``pid`` -- name, state, kernel wait channel and the top of its kernel
+    stack, all read from /proc -- for a process that will not stop: where it waits is seen from
+    outside, whatever state its own interpreter is in.  (The kernel stack needs root; without it
+    the line has name, state and wait channel.)"""
+    lines = []
+    try:
+        tids = sorted(int(t) for t in os.listdir(f"/proc/{pid}/task"))
+    except OSError as exc:
+        return [f"pid {pid}: {exc.strerror or exc}"]
+    for tid in tids:
+        base = f"/proc/{pid}/task/{tid}"
+        fields = {}
+        for key in ("comm", "wchan", "stat", "stack"):
+            try:
+                with open(f"{base}/{key}", encoding="ascii", errors="replace") as f:
+                    fields[key] = f.read()
+            except OSError:
+                fields[key] = ""
+        state = fields["stat"].rsplit(")", 1)[-1].split()[:1]
+        stack = [ln.split("] ", 1)[-1].split("+", 1)[0] for ln in fields["stack"].splitlines()[:frames]]
+        lines.append(f"thread {tid} {fields['comm'].strip()!r} state {''.join(state) or '?'} "
+                     f"wchan {fields['wchan'].strip() or '-'}" + (f" kernel stack {' < '.join(stack)}" if stack else ""))
+    return lines
+
+
 def killpg(pgid: int, sig: int) -> None:
     try:
         os.killpg(pgid, sig)
@@ -241,6 +281,12 @@ def stop_children(group: Sequence[Child], grace: float, log: Callable[[str], Non
             if not left:
                 break
             for c in left:
+                if sig == signal.SIGKILL:  # say where it is stuck before it is gone
+                    for line in threads_report(c.pid):
+                        log(f"{c.name} {line}")
+                    if catches(c.pid, STACK_DUMP_SIGNAL):
+                        os.kill(c.pid, STACK_DUMP_SIGNAL)
+                        time.sleep(0.5)  # its Python stacks reach its log
                 log(f"{c.name} did not exit after SIG{'INT' if sig == signal.SIGTERM else 'TERM'}: "
                     f"sending {signal.Signals(sig).name}")
                 killpg(c.pid, sig)
