@@ -564,3 +564,79 @@ def test_standby_takes_over_at_fifo_1_when_its_node_will_be_real_time(tmp_path):
                     )._startup_priority("controller") is False
     assert Launcher(respawn="controller", env={**os.environ, "CARTPOLE_RT_PRIORITY": "0"}
                     )._startup_priority("controller") is False
+
+
+class _LockstepClient:
+    """Stands in for the launcher's graph client in a lockstep run: /clock is at the last sample
+    (t = duration) from the start; the loop's answer to it comes ``answer_after_s`` later (None:
+    never)."""
+
+    def __init__(self, answer_after_s):
+        self.answer_after_s = answer_after_s
+        self.t0, self.error, self.clock_t = 0.0, None, None
+        self.answered_at = None
+
+    def start(self):
+        self.started = time.monotonic()
+
+    def stop(self):
+        pass
+
+    def sim_elapsed(self):
+        self.clock_t = 1.0
+        return 1.0
+
+    def last_sample_answered(self):
+        if self.answer_after_s is None or time.monotonic() - self.started < self.answer_after_s:
+            return False
+        if self.answered_at is None:
+            self.answered_at = time.monotonic()
+        return True
+
+    def summary(self):
+        return None
+
+
+@pytest.mark.parametrize("answer_after_s", [1.5, None])
+def test_lockstep_stops_only_once_the_last_sample_is_answered(standin, monkeypatch, answer_after_s):
+    """Lockstep: /clock at t = duration is not the end: the launcher stops the nodes when the loop
+    has answered that last sample (the Monte-Carlo graph path needs an estimate and a command for
+    every sample), and after LAST_ANSWER_WAIT_S at most (one line says so)."""
+    from cartpole_ros.launch import client, supervisor
+
+    fake = _LockstepClient(answer_after_s)
+    monkeypatch.setattr(client, "GraphClient", lambda *a, **k: fake)
+    monkeypatch.setattr(supervisor, "LAST_ANSWER_WAIT_S", 3.0)
+    launcher, out = _launcher(standin, {"plant": "ok", "observer": "ok", "controller": "ok"},
+                              duration=1.0, lockstep=True)
+    assert launcher.client is None
+    t = time.monotonic()
+    status = launcher.run()
+    text = out.getvalue()
+    stopped = text.index("duration 1 s reached: stopping the nodes")
+    if answer_after_s is not None:
+        assert status == 0, text
+        assert fake.answered_at is not None and fake.answered_at - fake.started >= answer_after_s
+        assert "did not answer" not in text
+    else:
+        assert "[launch] the loop did not answer the last sample within 3 s" in text[:stopped], text
+        assert time.monotonic() - t >= 3.0
+    assert text.count("did not answer the last sample") <= 1
+
+
+def test_graph_client_knows_when_the_last_sample_is_answered():
+    """A command answers the sample of the same stamp: /clock at 2.5 s is answered by a command
+    stamped 2.5 s, not by the one of 2.498 s."""
+    from sensor_msgs.msg import JointState
+
+    from cartpole_ros.launch.client import GraphClient
+
+    c = GraphClient({}, lockstep=True)
+    assert not c.last_sample_answered()
+    c.clock_t = 2.5
+    for sec, nanosec, answered in ((2, 498_000_000, False), (2, 500_000_000, True)):
+        msg = JointState()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+        msg.effort = [1.0]
+        c._on_cmd(msg)
+        assert c.last_sample_answered() is answered

@@ -67,6 +67,7 @@ class GraphClient:
         self._held_n = 0
         self.last_stamp: float | None = None
         self.clock_t: float | None = None
+        self.last_cmd_stamp: float | None = None  # the newest sample a command answered (its stamp)
         self.published: list[tuple[float, float]] = []  # (t, value) actually sent
         self.reference = float(reference)
         # raw series: (stamp s, a, b)
@@ -372,6 +373,8 @@ class GraphClient:
         stamp = self._stamp(msg)
         if msg.effort:
             self.cmd.append((stamp, msg.effort[0], now - stamp))
+        if self.last_cmd_stamp is None or stamp > self.last_cmd_stamp:
+            self.last_cmd_stamp = stamp
         if self.t0 is None:
             self.t0 = stamp
             self.t0_source = "first command seen"
@@ -402,6 +405,11 @@ class GraphClient:
             self.log(f"t = {t:.3f} s: published reference {step.value:g} m on {self.resolve(topics.REFERENCE)}")
 
     # -- results -------------------------------------------------------------
+    def last_sample_answered(self) -> bool:
+        """Lockstep: a command answers the newest sample seen on /clock (same stamp)."""
+        return (self.clock_t is not None and self.last_cmd_stamp is not None
+                and self.last_cmd_stamp >= self.clock_t - 1e-6)
+
     def sim_elapsed(self) -> float:
         """Simulated seconds (lockstep: /clock starts at 0 with the first sample)."""
         if self.clock_t is not None:

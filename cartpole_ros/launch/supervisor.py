@@ -99,6 +99,11 @@ DEFAULT_GRACE_S = 5.0
 # take what is queued and close the bag (a second Ctrl-C cuts it short).  In one full test run
 # beside two CPU-bound processes it was still closing 7 s after SIGINT and was killed.
 RECORDER_GRACE_S = 30.0
+# Lockstep: the plant's last sample (t = duration) is out; the launcher waits this long (wall s)
+# for the loop's answer to it before it stops the nodes, so the bag holds an estimate and a
+# command for every sample of the run.  Seen without the wait: beside two CPU-bound processes
+# the observer was stopped before it had answered the last sample (1250 of 1251 estimates).
+LAST_ANSWER_WAIT_S = 10.0
 STANDBY_ENV = "CARTPOLE_STANDBY"  # nodes/common.py: stand by until "go" on stdin
 STOP_AT_ENV = "CARTPOLE_STOP_AT"  # wall-clock deadline (s since the epoch) the nodes hold by themselves
 STOP_AT_SLACK_S = 10.0
@@ -307,6 +312,7 @@ class Launcher:
         self._record_finished = False
         self.bag_counts: dict[str, int] | None = None  # per-topic counts of the closed bag (--record)
         self._stop_requested: str | None = None
+        self._last_sample_at: float | None = None  # lockstep: when the last sample (t = duration) was seen
         self._signals = 0
         self._started_at: float | None = None
         self._stop_at: float | None = None
@@ -746,6 +752,17 @@ class Launcher:
             return time.time() - self.client.t0
         return 0.0 if self._started_at is None else time.monotonic() - self._started_at
 
+    def _awaiting_last_answer(self) -> bool:
+        """Lockstep, the last sample out: its answer not seen yet, and LAST_ANSWER_WAIT_S not over."""
+        if not self.lockstep or self.client is None or self.client.last_sample_answered():
+            return False
+        if self._last_sample_at is None:
+            self._last_sample_at = time.monotonic()
+        if time.monotonic() - self._last_sample_at < LAST_ANSWER_WAIT_S:
+            return True
+        self.log(f"the loop did not answer the last sample within {LAST_ANSWER_WAIT_S:g} s")  # once: the run ends
+        return False
+
     def poll(self) -> Child | None:
         """The first essential child that has exited on its own, if any; a non-essential one
         that exited is reported once (one line) and the run goes on, marked incomplete."""
@@ -797,6 +814,9 @@ class Launcher:
                     self.log(f"{self._stop_requested}: stopping the nodes")
                     break
                 if self.duration is not None and self.elapsed() >= self.duration - 1e-6:
+                    if self._awaiting_last_answer():
+                        time.sleep(0.005)
+                        continue
                     self.log(f"duration {self.duration:g} s reached: stopping the nodes")
                     # No pause for messages in flight: the nodes stop before the recorder, and a node
                     # stops only once every reader (the recorder's too) acknowledged what it published
