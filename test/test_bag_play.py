@@ -121,16 +121,23 @@ def test_play_timing(tmp_path: Path, rate: float) -> None:
     n, nref = write_synthetic_bag(bag, "mcap", seconds=3.0, hz=100.0)
     span = (n - 1) / 100.0
     domain = DOMAINS["play_rate1" if rate == 1.0 else "play_rate2"]
+    # --wait 30: this listener exists before the player, so the player starts once it is matched; the
+    # default 3 s was not enough beside two CPU-bound processes ("no subscriber matched in 3 s", and
+    # the first 55 of 300 messages went out before the match)
     if rate == 1.0:
-        args = ["play", str(bag)]
+        args = ["play", str(bag), "--wait", "30"]
         topic = JS
     else:  # also: topic selection, remapping and /clock
-        args = ["play", str(bag), "--rate", "2", "--topics", JS,
+        args = ["play", str(bag), "--rate", "2", "--topics", JS, "--wait", "30",
                 "--remap", f"{JS}:=/replay/joint_states", "--clock", "50"]
         topic = "/replay/joint_states"
     counter, clocks, player = _play_and_count(tmp_path, domain, args, topic, n, clock=rate != 1.0)
     assert player.proc.returncode == 0, player.stderr
     assert "Traceback" not in player.stderr
+    assert "subscribers matched" in player.stderr, player.stderr
+    # the command line is the player's own: rcl does not read it (it took --remap's FROM:=TO for a
+    # deprecated remap rule of its own, with a warning)
+    assert "[rcl]" not in player.stderr, player.stderr
     delivered, err = _timing(counter, n, 100.0, rate)
     assert abs(err) <= 0.02
     out = player.stdout

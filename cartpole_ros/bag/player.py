@@ -167,7 +167,8 @@ def run_player(options: PlayOptions, out: TextIO = sys.stdout, err: TextIO = sys
     where = ros_environment()  # before rclpy.init: the same discovery default as `cartpole launch`
     with bag, StopFlag() as stop:
         context = Context()
-        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=[], context=context,  # not sys.argv: the command line is ours, not rcl's
+                   signal_handler_options=SignalHandlerOptions.NO)
         try:
             node = rclpy.create_node(
                 f"cartpole_player_{os.getpid()}", context=context, start_parameter_services=False

@@ -387,7 +387,8 @@ def run_recorder(
     recorder = None
     with StopFlag() as stop:
         context = Context()
-        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=[], context=context,  # not sys.argv: the command line is ours, not rcl's
+                   signal_handler_options=SignalHandlerOptions.NO)
         try:
             node = rclpy.create_node(
                 f"cartpole_recorder_{os.getpid()}", context=context, start_parameter_services=False
