@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import importlib
 import os
+import select
 import signal
-import threading
 from types import FrameType
 from typing import Any
 
@@ -59,11 +59,53 @@ def ros_environment(env: "os._Environ[str] | dict[str, str] | None" = None) -> s
     return f"{DOMAIN_ENV}={domain}, discovery {env[DISCOVERY_ENV]}"
 
 
-class StopFlag:
-    """SIGINT/SIGTERM set a flag; previous handlers are restored on exit."""
+class SignalSafeEvent:
+    """A one-shot stop flag that a signal handler may set: ``set``, ``is_set``, ``wait(timeout)``.
+
+    Why not :class:`threading.Event`: a Python signal handler runs in the main thread between two
+    bytecodes, possibly inside that thread's own ``Event.wait()`` while it holds the Event's
+    (non-reentrant) lock, and ``Event.set()`` from the handler then waits for that lock forever.
+    That is the recorder that would not stop (the launcher's SIGUSR1 stack dump:
+    ``_loop -> Event.wait -> __enter__ -> [signal] _handler -> Event.set -> __enter__``, and
+    again for the SIGTERM).  Here ``set`` takes no lock: a plain attribute plus one byte into a
+    pipe, and ``wait`` selects on the pipe (a signal during the select is handled, the select
+    is retried and finds the byte)."""
 
     def __init__(self) -> None:
-        self.event = threading.Event()
+        self._flag = False
+        self._read_fd, self._write_fd = os.pipe()
+        os.set_blocking(self._write_fd, False)
+
+    def set(self) -> None:
+        self._flag = True
+        try:
+            os.write(self._write_fd, b"\0")
+        except OSError:  # full (set many times already) or closed: the flag is set either way
+            pass
+
+    def is_set(self) -> bool:
+        return self._flag
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """True once set; else after ``timeout`` s, False."""
+        if not self._flag:
+            select.select([self._read_fd], [], [], timeout)
+        return self._flag
+
+    def close(self) -> None:
+        for fd in (self._read_fd, self._write_fd):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+class StopFlag:
+    """SIGINT/SIGTERM set :attr:`event` (a :class:`SignalSafeEvent`); previous handlers are
+    restored on exit."""
+
+    def __init__(self) -> None:
+        self.event = SignalSafeEvent()
         self.signal = 0
         self._old: dict[int, Any] = {}
 
@@ -79,6 +121,7 @@ class StopFlag:
     def __exit__(self, *exc: object) -> None:
         for sig, old in self._old.items():
             signal.signal(sig, old)
+        self.event.close()
 
 
 def print_counts(out: Any, headline: str, rows: list[tuple[str, int, str]]) -> None:

@@ -27,14 +27,13 @@ from __future__ import annotations
 
 import os
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
 from cartpole_ros.bag.reader import BagReader, open_bag
-from cartpole_ros.bag.common import StopFlag, message_class, normalize_topic, print_counts, ros_environment
+from cartpole_ros.bag.common import SignalSafeEvent, StopFlag, message_class, normalize_topic, print_counts, ros_environment
 from cartpole_ros.errors import CartpoleError
 
 CLOCK_TOPIC = "/clock"
@@ -132,7 +131,7 @@ def _validate(options: PlayOptions) -> tuple[BagReader, dict[str, str]]:
 MATCH_GRACE_S = 0.5  # s after the writers' match, for the readers' side of it (module doc)
 
 
-def _wait_for_subscribers(node: Any, outs: list[_Out], wait: float, stop: threading.Event) -> bool:
+def _wait_for_subscribers(node: Any, outs: list[_Out], wait: float, stop: SignalSafeEvent) -> bool:
     """True when every topic has a matched subscriber and every one in the graph is matched (bounded)."""
     deadline = time.monotonic() + wait
     while not stop.is_set():
@@ -146,7 +145,7 @@ def _wait_for_subscribers(node: Any, outs: list[_Out], wait: float, stop: thread
     return False
 
 
-def _sleep_until(target: float, stop: threading.Event) -> None:
+def _sleep_until(target: float, stop: SignalSafeEvent) -> None:
     while not stop.is_set():
         left = target - time.monotonic()
         if left <= 0:
@@ -234,7 +233,7 @@ def _play(
     outs: dict[str, _Out],
     clock_pub: Any,
     progress: _Progress,
-    stop: threading.Event,
+    stop: SignalSafeEvent,
 ) -> None:
     clock_cls = None
     if clock_pub is not None:

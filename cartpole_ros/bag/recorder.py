@@ -37,7 +37,6 @@ import os
 import shutil
 import signal
 import sys
-import threading
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -53,7 +52,7 @@ from rosbags.rosbag2 import Writer
 
 from cartpole_ros import topics
 from cartpole_ros.bag import qos as qosmod
-from cartpole_ros.bag.common import StopFlag, message_class, normalize_topic, print_counts, ros_environment
+from cartpole_ros.bag.common import SignalSafeEvent, StopFlag, message_class, normalize_topic, print_counts, ros_environment
 from cartpole_ros.bag.format import jazzy_typestore, one_line
 from cartpole_ros.bag.writer import checkpoint, open_writer
 from cartpole_ros.errors import CartpoleError
@@ -442,7 +441,7 @@ def _loop(
     recorder: Recorder,
     writer: Writer,
     options: RecordOptions,
-    stop: threading.Event,
+    stop: SignalSafeEvent,
     log: _Log,
     where: str = "",
 ) -> None:
