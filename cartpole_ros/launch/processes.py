@@ -193,29 +193,28 @@ def pin_threads(pid: int, cpus: set[int]) -> None:
             pass  # a thread that ended meanwhile
 
 
-def sigint_held(pid: int) -> bool:
-    """The process still blocks SIGINT (a node of ours that has not reached its handlers yet)."""
+def _signal_mask_has(pid: int, field: str, sig: int) -> bool:
+    """Signal ``sig`` is in mask ``field`` (``SigBlk:``, ``SigCgt:``) of /proc/PID/status."""
     try:
         for line in open(f"/proc/{pid}/status", encoding="ascii"):
-            if line.startswith("SigBlk:"):
-                return bool(int(line.split()[1], 16) & (1 << (signal.SIGINT - 1)))
+            if line.startswith(field):
+                return bool(int(line.split()[1], 16) & (1 << (sig - 1)))
     except (OSError, ValueError, IndexError):
         pass
     return False
+
+
+def sigint_held(pid: int) -> bool:
+    """The process still blocks SIGINT (a node of ours that has not reached its handlers yet)."""
+    return _signal_mask_has(pid, "SigBlk:", signal.SIGINT)
 
 
 STACK_DUMP_SIGNAL = signal.SIGUSR1  # faulthandler.register()ed by the recorder: its Python stacks
 
 
 def catches(pid: int, sig: int) -> bool:
-    """Process ``pid`` has a handler for ``sig`` (/proc/PID/status SigCgt)."""
-    try:
-        for line in open(f"/proc/{pid}/status", encoding="ascii"):
-            if line.startswith("SigCgt:"):
-                return bool(int(line.split()[1], 16) & (1 << (sig - 1)))
-    except (OSError, ValueError, IndexError):
-        pass
-    return False
+    """Process ``pid`` has a handler for ``sig``."""
+    return _signal_mask_has(pid, "SigCgt:", sig)
 
 
 def threads_report(pid: int, frames: int = 4) -> list[str]:
