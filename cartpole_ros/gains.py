@@ -198,3 +198,21 @@ def check_observer_gain(Ad: np.ndarray, C: np.ndarray, L) -> str | None:
     """None if ``Ad - L C`` is stable, else the reason."""
     rho = spectral_radius(Ad - np.asarray(L, dtype=float).reshape(4, 2) @ C)
     return None if rho < 1.0 else f"L leaves the observer error unstable (spectral radius of Ad - L C = {rho:.6f} >= 1)"
+
+
+def with_file_gains(design: "Design", gains: dict) -> "Design":
+    """``design`` running the discrete gains of a gains file: exactly what the nodes run.
+
+    ``gains`` is :func:`load_gains`'s dict. ``Ad (4,4)``, ``Bd (4,1)``, ``Kd (1,4)``, ``Nbar_d``,
+    ``Lp (4,2)`` come from the file and ``M_d = Ad^-1 Lp`` is formed as observer_node forms it;
+    the rest of ``design`` (rig, continuous design) stays.  Simulate this, not a new design,
+    wherever a simulation must equal the graph: ``cartpole design`` on another CPU writes gains
+    that differ from the committed file in the last digits (L by ~2e-6 relative, K by ~1e-11;
+    docs/design.md, "Gains made on another machine"), and the quantised limit cycle turns any
+    such difference into a different trajectory.
+    """
+    import dataclasses
+
+    return dataclasses.replace(design, Ad=gains["Ad"], Bd=gains["Bd"], Kd=np.asarray(gains["K"]).reshape(1, 4),
+                               Nbar_d=float(gains["Nbar"]), Lp=gains["L"],
+                               M_d=np.linalg.solve(gains["Ad"], gains["L"]))

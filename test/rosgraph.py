@@ -18,6 +18,8 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parent.parent
 PYTHON = sys.executable
 BIN = Path(sys.executable).parent
@@ -107,3 +109,22 @@ def wait_until(predicate, timeout: float, interval: float = 0.05, what: str = "c
             return value
         time.sleep(interval)
     raise AssertionError(f"timed out after {timeout:.1f} s waiting for {what}")
+
+
+def shipped_design(rig=None):
+    """What the nodes run by default: config/gains.yaml's discrete gains, on ``rig`` (default: the shipped rig).
+
+    A simulation that must equal the graph simulates this, not ``design()`` made anew: on
+    another CPU a new design differs from the committed file in the last digits
+    (cartpole_ros.gains.with_file_gains), and the quantised limit cycle amplifies that.
+    """
+    from cartpole_ros.design import design
+    from cartpole_ros.gains import load_gains, with_file_gains
+    from cartpole_ros.launcher import default_params_path
+    from cartpole_ros.rig import default_rig_path, load_rig
+
+    gains = load_gains(default_params_path())
+    made = design(load_rig(default_rig_path()) if rig is None else rig)
+    assert np.allclose(made.Kd[0], gains["K"], rtol=1e-6) and np.allclose(made.Lp, gains["L"], rtol=1e-4), \
+        "config/gains.yaml is not the default design (test_cli_design says how far)"
+    return with_file_gains(made, gains)

@@ -1,6 +1,7 @@
 """`cartpole design`: report, JSON, gains file; config/gains.yaml must not be stale."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -18,12 +19,54 @@ def cartpole(*args):
     return subprocess.run([sys.executable, "-m", "cartpole_ros.cli", *args], capture_output=True, text=True, cwd=REPO)
 
 
-def test_shipped_gains_file_is_the_default_design(tmp_path):
-    out = tmp_path / "gains.yaml"
-    proc = cartpole("design", "-o", str(out))
+# How close a design made here must be to the committed file (docs/design.md, "Gains made on
+# another machine"): place_poles' YT iteration for the two-output observer stops at a tolerance and
+# the BLAS kernels differ by CPU, so L moves in the 6th digit (1.8e-6 relative measured between the
+# machine that wrote config/gains.yaml and an AMD EPYC) and K, Nbar in the 11th.  Any change of the
+# rig, weights, poles or rate moves them by far more.
+REL_TOL = {"L": 1e-5, "L_continuous": 1e-5}
+DEFAULT_REL_TOL = 1e-9
+
+
+def _leaves(node, path=()):
+    if isinstance(node, dict):
+        for key, value in node.items():
+            yield from _leaves(value, path + (key,))
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            yield from _leaves(value, path + (i,))
+    else:
+        yield path, node
+
+
+def _key(path) -> str:
+    return next(p for p in reversed(path) if isinstance(p, str))
+
+
+@pytest.mark.parametrize("name,options", [("gains.yaml", ()), ("gains_kalman.yaml", ("--observer", "kalman"))])
+def test_shipped_gains_file_is_the_default_design(tmp_path, name, options):
+    out = tmp_path / name
+    proc = cartpole("design", *options, "-o", str(out))
     assert proc.returncode == 0, proc.stderr
-    shipped = (REPO / "config" / "gains.yaml").read_text()
-    assert out.read_text() == shipped, "config/gains.yaml is stale: run `cartpole design -o config/gains.yaml`"
+    stale = f"config/{name} is stale: run `{' '.join(('cartpole', 'design', *options, '-o', 'config/' + name))}`"
+    shipped_text = (REPO / "config" / name).read_text()
+    comments = [line for line in shipped_text.splitlines() if line.startswith("#")]
+    assert comments and comments == [line for line in out.read_text().splitlines() if line.startswith("#")], stale
+    made, shipped = dict(_leaves(yaml.safe_load(out.read_text()))), dict(_leaves(yaml.safe_load(shipped_text)))
+    assert made.keys() == shipped.keys(), stale
+    for path, value in shipped.items():
+        if isinstance(value, float):
+            tol = REL_TOL.get(_key(path), DEFAULT_REL_TOL)
+            assert math.isclose(made[path], value, rel_tol=tol, abs_tol=1e-15), (stale, path, made[path], value)
+        else:
+            assert made[path] == value, (stale, path, made[path], value)
+    # independent of the design code: the committed L places exp(p Ts) for the recorded poles (to
+    # 3e-9 measured: eigenvalues 1.8e-3 apart are that sensitive to L's last digits; 1e-7 allowed)
+    g = load_gains(REPO / "config" / name)
+    poles = yaml.safe_load(shipped_text)["/**"]["ros__parameters"]["design"]["observer_poles"]
+    placed = np.sort(np.linalg.eigvals(g["Ad"] - g["L"] @ g["C"]).real)
+    if not options:  # (the Kalman observer's poles are the LQE's, not the recorded ones)
+        assert np.allclose(placed, np.sort(np.exp(np.array(poles) / g["rate_hz"])), rtol=0, atol=1e-7), placed
 
 
 def test_gains_file_content(tmp_path):

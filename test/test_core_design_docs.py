@@ -1,7 +1,9 @@
 """docs/design.md's quantisation table and "Kalman observer: 4x less voltage chatter" (no ROS).
 
 The rows for the shipped 4096-count encoders (both observers) are simulated again with
-scripts/quantisation_sweep.py and must equal the committed table to the printed digit; the
+scripts/quantisation_sweep.py, from the committed gains files (config/gains.yaml,
+config/gains_kalman.yaml: the same on every machine), and must equal the committed table to the
+printed digit; the
 chatter claim is the ratio of the two rows' std u.  (The other six rows are the same code
 with other encoder counts; the script prints all eight in about 10 s.)
 """
@@ -43,6 +45,6 @@ def test_quantisation_table_rows(observer: str) -> None:
 def test_kalman_has_four_times_less_chatter() -> None:
     doc = _doc_rows()
     std_u = {obs: float(doc[("4096", obs)].strip("|").split("|")[4]) for obs in ("place", "kalman")}
-    assert round(std_u["place"] / std_u["kalman"]) == 4  # "4x less voltage chatter" (0.707 / 0.183)
+    assert round(std_u["place"] / std_u["kalman"]) == 4  # "4x less voltage chatter" (0.679 / 0.170)
     text = " ".join((REPO / "docs" / "design.md").read_text().split())
     assert "Kalman observer (4× less voltage chatter)" in text

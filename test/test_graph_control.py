@@ -27,9 +27,9 @@ import pytest
 
 pytestmark = pytest.mark.slow
 
+from rosgraph import shipped_design
 from test_graph_common import STEP, STEP_AT, effective_step_time, run_graph
 
-from cartpole_ros.design import design
 from cartpole_ros.gains import load_gains
 from cartpole_ros.launcher import default_params_path
 from cartpole_ros.rig import default_rig_path, load_rig
@@ -59,9 +59,8 @@ def _ideal(run, counts=None):
     rig = load_rig(default_rig_path())
     if counts is not None:
         rig = dataclasses.replace(rig, encoder_counts_pendulum=counts)
-    d = design(rig)
+    d = shipped_design(rig)  # the gains the nodes run, bit for bit (a new design differs in the last digits elsewhere)
     g = load_gains(default_params_path())
-    assert np.allclose(d.Kd[0], g["K"]) and np.isclose(d.Nbar_d, g["Nbar"])  # the file is this design
     t_step = effective_step_time(run, g["K"], g["Nbar"], g["voltage_limit"])
     sim = simulate(d, DURATION, step_reference(STEP, t_step), initial_state=(0.0, THETA0, 0.0, 0.0))
     return sim, t_step

@@ -28,11 +28,9 @@ import time
 import numpy as np
 import pytest
 
-from rosgraph import REPO, ros_env, unique_domain_id
+from rosgraph import REPO, ros_env, shipped_design, unique_domain_id
 from test_graph_common import CHECK, STEP, STEP_AT
 
-from cartpole_ros.design import design
-from cartpole_ros.rig import default_rig_path, load_rig
 from cartpole_ros.simulate import simulate, step_reference
 
 pytestmark = pytest.mark.slow
@@ -53,7 +51,7 @@ def _stop(proc):
 
 def ideal_wander() -> float:
     """Largest |x - r| of the ideal quantised simulation once the step has settled."""
-    d = design(load_rig(default_rig_path()))
+    d = shipped_design()  # what the launched nodes run
     sim = simulate(d, DURATION, step_reference(STEP, STEP_AT))
     settled = sim.t >= STEP_AT + SETTLED_AFTER
     return float(np.max(np.abs(sim.state[settled, 0] - STEP)))

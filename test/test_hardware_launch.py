@@ -15,9 +15,8 @@ import time
 
 import numpy as np
 from rosbags.highlevel import AnyReader
-from rosgraph import BIN, PYTHON, processes, ros_env, start, unique_domain_id, wait_until
+from rosgraph import BIN, PYTHON, processes, ros_env, shipped_design, start, unique_domain_id, wait_until
 
-from cartpole_ros.design import design
 from cartpole_ros.rig import RigParams
 from cartpole_ros.simulate import simulate, step_reference
 
@@ -113,7 +112,7 @@ def test_serial_rig_holds_the_pendulum_and_tracks_the_step(tmp_path):
     assert len(theta) > 100 and max(theta) < 0.05  # the true pendulum, beside the rig
     # The same loop in simulation, same encoders (quantised): it ends in a quantisation limit cycle; the
     # band it covers over its last 5 s is what that resolution gives.  The graph's final error must lie in it.
-    sim = simulate(design(RigParams()), summary["duration_s"], reference=step_reference(0.3, STEP_AT))
+    sim = simulate(shipped_design(RigParams()), summary["duration_s"], reference=step_reference(0.3, STEP_AT))
     tail = sim.t >= sim.t[-1] - 5.0
     band = float(np.max(np.abs(sim.state[tail, 0] - 0.3)))
     rows = true_rows(log, summary["duration_s"])

@@ -115,9 +115,12 @@ def shipped_design():
     rec = common["design"]
     d = design(load_rig(REPO / "config" / "rigs" / "paper_table1.yaml"), q=rec["q"], r=rec["r"], observer_poles=rec["observer_poles"],
                rate_hz=common["rate_hz"], observer=rec["observer"])
-    # The shipped file is this design (test_cli_design checks it is not stale).
-    assert list(d.Kd[0]) == doc["controller_node"]["ros__parameters"]["K"]
-    return d, doc
+    # The shipped file is this design (test_cli_design checks it is not stale); the nodes run the
+    # file's own gains, which a design made on another CPU matches only to the last digits.
+    from cartpole_ros.gains import load_gains, with_file_gains
+
+    assert np.allclose(d.Kd[0], doc["controller_node"]["ros__parameters"]["K"], rtol=1e-6)
+    return with_file_gains(d, load_gains(PARAMS)), doc
 
 
 @pytest.fixture(scope="module")

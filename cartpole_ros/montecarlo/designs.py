@@ -10,7 +10,6 @@ observer kind) and its rig block, as ``cartpole design`` would.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,9 +58,9 @@ class DesignSource:
         made = design(self.rig, tuple(q), r, self.observer_poles, rate, self.observer)
         if self.gains is None or rate != self.rate_hz or tuple(q) != self.q or r != self.r:
             return made
-        g = self.gains  # the file's own gains at its own rate: exactly what the nodes run
-        return dataclasses.replace(made, Ad=g["Ad"], Bd=g["Bd"], Kd=g["K"].reshape(1, 4), Nbar_d=float(g["Nbar"]),
-                                   Lp=g["L"], M_d=np.linalg.solve(g["Ad"], g["L"]))
+        from cartpole_ros.gains import with_file_gains
+
+        return with_file_gains(made, self.gains)  # the file's own gains at its own rate: exactly what the nodes run
 
 
 def from_gains_file(path: str | Path, label: str | None = None) -> DesignSource:
