@@ -91,8 +91,9 @@ def test_real_time_graph_at_1khz_holds_the_pendulum(tmp_path):
     theta, x = true[:, 1], true[:, 0]
     ts = (t - t[0]) / 1e9
     print(f"\n1 kHz real time: {t.size} samples, max |theta| {np.max(np.abs(theta)):.4f} rad, "
-          f"final x {x[-1]:.4f} m (reference {STEP_M} m from {STEP_AT_S} s)")
-    assert np.max(np.abs(theta)) < 0.1, np.max(np.abs(theta))  # held up all the way
+          f"final x {x[-1]:.4f} m (reference {STEP_M} m from {STEP_AT_S} s), over {ts[-1]:.2f} s")
+    print(out[-6000:])  # the launcher's and the nodes' summaries, for a failure
+    assert np.max(np.abs(theta)) < 0.1, (np.max(np.abs(theta)), out[-4000:])  # held up all the way
     assert np.max(np.abs(x)) < 0.4  # never near the rail's end
     late = x[ts > ts[-1] - 0.5]
     assert np.all(late > 0.5 * STEP_M), (late.min(), late.max())  # and the cart is on its way to the step
