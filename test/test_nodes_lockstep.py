@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import yaml
 
+import rosgraph
 from rosgraph import REPO, wait_until, wait_while_progressing
 from test_nodes_support import PARAMS, graph, probe, summary
 
@@ -107,20 +108,11 @@ def run_lockstep(tmp_path, duration: float = DURATION_S, container: bool = False
 
 
 def shipped_design():
-    from cartpole_ros.design import design
+    """config/gains.yaml's own gains (rosgraph.shipped_design) and the file's document."""
     from cartpole_ros.rig import load_rig
 
     doc = yaml.safe_load(open(PARAMS))
-    common = doc["/**"]["ros__parameters"]
-    rec = common["design"]
-    d = design(load_rig(REPO / "config" / "rigs" / "paper_table1.yaml"), q=rec["q"], r=rec["r"], observer_poles=rec["observer_poles"],
-               rate_hz=common["rate_hz"], observer=rec["observer"])
-    # The shipped file is this design (test_cli_design checks it is not stale); the nodes run the
-    # file's own gains, which a design made on another CPU matches only to the last digits.
-    from cartpole_ros.gains import load_gains, with_file_gains
-
-    assert np.allclose(d.Kd[0], doc["controller_node"]["ros__parameters"]["K"], rtol=1e-6)
-    return with_file_gains(d, load_gains(PARAMS)), doc
+    return rosgraph.shipped_design(load_rig(REPO / "config" / "rigs" / "paper_table1.yaml")), doc
 
 
 @pytest.fixture(scope="module")
