@@ -56,7 +56,7 @@ def test_real_time_graph_at_1khz_holds_the_pendulum(tmp_path):
     env = ros_env(unique_domain_id(), XDG_CACHE_HOME=str(tmp_path / "cache"))
     proc = start([sys.executable, "-m", "cartpole_ros.cli", "launch", "--rate", "1000", "--duration", str(DURATION_S),
                   "--reference-step", f"{STEP_M:g}@{STEP_AT_S:g}", "--record", str(bag)], env)
-    lines, plant, prios = [], None, None
+    lines, plant, prios, cpus = [], None, None, None
     try:
         for line in proc.stdout:
             lines.append(line)
@@ -65,6 +65,7 @@ def test_real_time_graph_at_1khz_holds_the_pendulum(tmp_path):
                 plant = int(m.group(1))
             if "plant released" in line and plant is not None and prios is None:
                 prios = _thread_priorities(plant)
+                cpus = os.sched_getaffinity(plant)
         proc.wait(timeout=240)
     except BaseException:
         stop(proc)
@@ -75,6 +76,10 @@ def test_real_time_graph_at_1khz_holds_the_pendulum(tmp_path):
     assert proc.returncode == 0, out[-4000:]
     # The sampling thread one SCHED_FIFO priority above every other thread of the plant (read from /proc),
     # when the launcher's real-time scheduling was permitted at all.
+    # --cpu-affinity auto above 500 Hz: every allowed CPU (on one, the three nodes at 1 kHz need 92 % of it
+    # and the loop fell in 2 of ~10 suite runs; launch/options.auto_cpus), read from /proc
+    allowed = os.sched_getaffinity(0)
+    assert cpus == (allowed if len(allowed) > 1 else {min(allowed)}), (cpus, allowed)
     fifo = [p for policy, p in prios if policy == os.SCHED_FIFO]
     if fifo:
         assert len(fifo) == len(prios), prios  # every thread real-time

@@ -207,45 +207,68 @@ def foreign_commands(seconds: float, rate_hz: float = 200.0):
     only says that the *writer* has matched the reader.  So the intruder first sends NaN probes
     every 0.1 s until the plant's own /diagnostics show ``refused_nonfinite`` > 0 -- the reader
     has matched, seen from outside -- and only then sends the counted stream.  It prints
-    ``counted probes``; probes sent after the match are refused too, so the test subtracts all of them.
+    ``sent probes coincident``; probes sent after the match are refused too, so the test subtracts all of them.
+
+    ``coincident``: the 1e9 V commands whose stamp ("now", read from the clock by this process) is,
+    to the nanosecond, the stamp of a sample the plant published (the intruder subscribes to
+    /cartpole/joint_states and compares).  By the plant's documented rule such a command *answers*
+    that sample and is applied, clamped to 12 V; CI saw one (486d67c: 1 saturated, the genuine
+    answer then ignored as a duplicate).  Counted here, from outside the plant.
     """
     code = f"""
-import math, time, rclpy
+import math, threading, time, rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import JointState
 from cartpole_ros import topics
 rclpy.init(); n = rclpy.create_node("intruder")
 pub = n.create_publisher(type(topics.make_voltage_cmd()), topics.VOLTAGE_CMD, topics.qos_profile())
-seen = []
+seen, sample_stamps, lock = [], set(), threading.Lock()
 def on_diag(arr):
     for st in arr.status:
         if "plant_node" in st.name:
             seen.extend(int(v.value) for v in st.values if v.key == "refused_nonfinite")
+def on_sample(m):
+    with lock:
+        sample_stamps.add(topics.stamp_ns(m))
 n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, 10)
+deep = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=5000)
+n.create_subscription(JointState, topics.JOINT_STATES, on_sample, deep)
+ex = SingleThreadedExecutor(); ex.add_node(n)
+spinner = threading.Thread(target=ex.spin); spinner.start()
 msg = topics.make_voltage_cmd(); probes = 0; t = time.monotonic() + 60
 while not any(seen) and time.monotonic() < t:
     pub.publish(topics.write_voltage(msg, time.time_ns(), math.nan)); probes += 1
-    rclpy.spin_once(n, timeout_sec=0.1)
-k = 0; end = time.monotonic() + {seconds}; nxt = time.monotonic()
+    time.sleep(0.1)
+k = 0; end = time.monotonic() + {seconds}; nxt = time.monotonic(); huge = []
 while time.monotonic() < end:
     case = k % 3
     volts, stamp = [(1e9, time.time_ns()), (12.0, time.time_ns() + 10_000_000_000), (math.nan, time.time_ns())][case]
+    if case == 0:
+        huge.append(stamp)
     pub.publish(topics.write_voltage(msg, stamp, volts)); k += 1
     nxt += 1.0 / {rate_hz}; time.sleep(max(0.0, nxt - time.monotonic()))
-print(k, probes, flush=True)
+time.sleep(0.5)  # the samples of the last commands' instants
+with lock:
+    coincident = sum(1 for s in huge if s in sample_stamps)
+    got = len(sample_stamps)
+ex.shutdown(); spinner.join(10); n.destroy_node(); rclpy.shutdown()
+print(k, probes, coincident, got, flush=True)
 """
 
     def beside(env):
         out = subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True, text=True,
                              timeout=seconds + 120)
         assert out.returncode == 0, out.stderr[-3000:]
-        sent, probes = (int(v) for v in out.stdout.split()[-2:])
-        return sent, probes
+        sent, probes, coincident, samples_seen = (int(v) for v in out.stdout.split()[-4:])
+        return sent, probes, coincident, samples_seen
     return beside
 
 
 def test_foreign_commands_are_refused_and_never_lock_out_the_loop():
     run = Run(14.0)(foreign_commands(5.0))
-    sent, probes = run.beside_result
+    sent, probes, coincident, samples_seen = run.beside_result
     m = run.node_line("plant_node", r"(\d+) non-finite, \d+ malformed, \d+ stale, (\d+) future, (\d+) unmatched")
     nonfinite, future, unmatched = (int(v) for v in m.groups())
     nonfinite -= probes  # at most this many of the refused NaNs were probes (see foreign_commands)
@@ -255,7 +278,9 @@ def test_foreign_commands_are_refused_and_never_lock_out_the_loop():
     print(f"\nsent {sent} foreign commands after {probes} NaN probes: {nonfinite} non-finite, {future} future, {unmatched} unmatched refused; "
           f"{applied} genuine commands applied of {samples} samples since the loop closed; {run.figures()}")
     old = int(run.node_line("plant_node", r"(\d+) old/duplicate ignored")[1])
-    print(f"({old} old/duplicate ignored: e.g. a 1e9 V command stamped now arriving after a newer genuine one)")
+    print(f"({old} old/duplicate ignored: e.g. a 1e9 V command stamped now arriving after a newer genuine one); "
+          f"{coincident} of the 1e9 V stamps were a published sample's to the ns ({samples_seen} samples seen "
+          f"by the intruder)")
     assert sent >= 500
     # Every one delivered is refused and counted.  Once the plant's reader has matched the intruder
     # (the probe handshake above) every one sent is delivered: beside two CPU-bound processes
@@ -267,4 +292,7 @@ def test_foreign_commands_are_refused_and_never_lock_out_the_loop():
     assert applied >= 0.9 * samples  # the genuine stream went on being applied
     assert run.faults == 0 and run.max_theta < HELD_UP_RAD, run.figures()
     saturated = int(run.node_line("plant_node", r"commands applied \((\d+) saturated\)")[1])
-    assert saturated == 0  # not one 1e9 V command reached the rig (it would have been clamped to 12 V)
+    # Not one 1e9 V command reached the rig (it would have been clamped to 12 V and counted), except one
+    # whose stamp happened to be a published sample's (it answers that sample: see foreign_commands).
+    assert samples_seen >= 0.9 * 5.0 * 500, samples_seen  # the intruder saw the samples its stamps could match
+    assert saturated == coincident, (saturated, coincident)

@@ -259,6 +259,28 @@ def test_auto_cpu_avoids_the_cpu_of_another_graphs_nodes():
     assert parse_cpu_affinity("auto") == {allowed[0]}
 
 
+def test_auto_cpu_above_500_hz_gives_the_graph_every_allowed_cpu(tmp_path):
+    """'auto' is one CPU up to 500 Hz and every allowed CPU above (at 1 kHz the three nodes need
+    92 % of one CPU: options.auto_cpus); the launcher takes the rate from the params file or a
+    -p plant:sensor_rate_hz override."""
+    import yaml
+
+    allowed = set(os.sched_getaffinity(0))
+    both = allowed if len(allowed) > 1 else {min(allowed)}
+    assert parse_cpu_affinity("auto", 500.0) == {min(allowed)}
+    assert parse_cpu_affinity("auto") == {min(allowed)}
+    assert parse_cpu_affinity("auto", 1000.0) == both
+    assert parse_cpu_affinity("0", 1000.0) == {0}  # a list given is a list kept
+    doc = yaml.safe_load(default_params_path().read_text())
+    assert Launcher(params=default_params_path(), duration=1.0).options.cpus == {min(allowed)}
+    doc["plant_node"]["ros__parameters"]["sensor_rate_hz"] = 1000.0
+    fast = tmp_path / "fast.yaml"
+    fast.write_text(yaml.safe_dump(doc))
+    assert Launcher(params=fast, duration=1.0).options.cpus == both
+    assert Launcher(params=default_params_path(), duration=1.0,
+                    node_params={"plant": {"sensor_rate_hz": 1000.0}}).options.cpus == both
+
+
 def test_node_command_line(tmp_path):
     launcher = Launcher(lockstep=True, duration=5, node_params={"plant": {"initial_state": [0.0, 0.05, 0.0, 0.0], "noise_seed": 3}})
     params = str(default_params_path().resolve())

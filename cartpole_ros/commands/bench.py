@@ -174,8 +174,8 @@ def _median_tree(runs: list[dict], template: dict):
     return out
 
 
-def resolve_cpus(text: str | None) -> set[int] | None:
-    """--cpu-affinity: LIST / 'auto' / 'none'; None -> the launcher's default pinning."""
+def resolve_cpus(text: str | None, rate_hz: float | None = None) -> set[int] | None:
+    """--cpu-affinity: LIST / 'auto' / 'none'; None -> the launcher's default pinning (for ``rate_hz``)."""
     from cartpole_ros.bench.floor import parse_cpu_list
     from cartpole_ros.errors import CartpoleError
 
@@ -188,9 +188,9 @@ def resolve_cpus(text: str | None) -> set[int] | None:
         return None
     allowed = os.sched_getaffinity(0)
     if text.strip().lower() == "auto":
-        from cartpole_ros.launch.options import auto_cpu
+        from cartpole_ros.launch.options import auto_cpus
 
-        return {auto_cpu(allowed)}
+        return auto_cpus(rate_hz, allowed)
     try:
         cpus = parse_cpu_list(text)
     except ValueError as exc:
@@ -385,7 +385,7 @@ def run(args: argparse.Namespace) -> int:
         raise CartpoleError(f"--warmup must be >= 0, got {args.warmup}")
     if not (args.lockstep_seconds > 0 and math.isfinite(args.lockstep_seconds)):
         raise CartpoleError(f"--lockstep-seconds must be positive, got {args.lockstep_seconds}")
-    cpus = resolve_cpus(args.cpu_affinity)
+    cpus = resolve_cpus(args.cpu_affinity, args.rate)
     if args.rig is not None or args.params is not None:  # refused here (exit 2) before anything starts
         print(f"cartpole bench: gains {_gains(args, args.rate)}", file=sys.stderr)
     domain_id = DEFAULT_DOMAIN_ID if args.domain_id is None else args.domain_id

@@ -42,7 +42,9 @@ def add_launch_arguments(p: argparse.ArgumentParser, duration_default: float | N
                    help="pin the node processes to these CPUs (e.g. 0, 0-1), or 'none'; default 'auto': all "
                    "nodes on one CPU, the lowest allowed that holds the fewest nodes of other graphs on this machine (a "
                    "second rig's graph goes beside the first, not onto its CPU; on a 2-core machine: p99 sample->command latency "
-                   "1.9 vs 2.9 ms, late commands 0.8 vs 2.0 %%, 13 %% less CPU than unpinned; medians of 10 runs each)")
+                   "1.9 vs 2.9 ms, late commands 0.8 vs 2.0 %%, 13 %% less CPU than unpinned; medians of 10 runs each); above "
+                   "500 Hz every allowed CPU (at 1 kHz the three nodes need 92 %% of one CPU: late commands 19 %% on one, "
+                   "0.7 %% on two, beside two CPU-bound processes)")
     p.add_argument("--rt-priority", metavar="N", type=_rt_priority, default=None,
                    help="SCHED_FIFO priority of every node's threads, 1..99, or 0 for normal scheduling "
                    "(default 50, as ros2_control_node; not permitted: one notice line per node and normal "

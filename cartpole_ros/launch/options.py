@@ -83,13 +83,37 @@ def auto_cpu(allowed: Iterable[int] | None = None, occupied: dict[int, int] | No
     return min(allowed, key=lambda cpu: (occupied.get(cpu, 0), cpu))
 
 
-def parse_cpu_affinity(text: str | Iterable[int] | None) -> set[int] | None:
-    """'0' / '0,1' / '0-1' -> {0, 1}; 'auto' -> {:func:`auto_cpu`}: one CPU, the least occupied
-    by other graphs' nodes, the lowest on a tie; None, '' or 'none' -> None (no pinning)."""
+# Above this loop rate ``auto`` gives the graph every allowed CPU instead of one.  Measured on the
+# 2-core machine (AMD EPYC, 2026-12-22), `cartpole launch --duration 8`, real time, SCHED_FIFO 50:
+#   1 kHz: the three nodes use 92 % of one CPU (plant 33.5 %, observer 35.5 %, controller 23 %,
+#          /proc utime+stime over 2 s), so on one CPU any extra load starves the loop: samples
+#          answered after the next one 7.6 % and 42.7 % quiet, 19.0 % beside two CPU-bound processes,
+#          and in 2 of ~10 suite runs the controller fell ~50 ms behind and the pendulum fell;
+#          on both CPUs (0-1) 0.70 % quiet, 0.65 % and 0.69 % beside the two processes;
+#   500 Hz (beside the two processes, 10 s): one CPU 0.36 % / 0.31 %, estimate age max 3.8-4.1 ms;
+#          both CPUs 0.34 % / 0.59 %, max 20-21 ms -- one CPU stays the better choice there.
+AUTO_ONE_CPU_MAX_HZ = 500.0
+
+
+def auto_cpus(rate_hz: float | None = None, allowed: Iterable[int] | None = None,
+              occupied: dict[int, int] | None = None) -> set[int]:
+    """The CPUs ``--cpu-affinity auto`` pins a graph's nodes to, for loop rate ``rate_hz`` (Hz):
+    one (:func:`auto_cpu`) up to :data:`AUTO_ONE_CPU_MAX_HZ`, else every CPU this process may use
+    (the three nodes need most of one CPU above it; None = the default 500 Hz)."""
+    allowed = sorted(os.sched_getaffinity(0) if allowed is None else allowed)
+    if rate_hz is not None and rate_hz > AUTO_ONE_CPU_MAX_HZ and len(allowed) > 1:
+        return set(allowed)
+    return {auto_cpu(allowed, occupied)}
+
+
+def parse_cpu_affinity(text: str | Iterable[int] | None, rate_hz: float | None = None) -> set[int] | None:
+    """'0' / '0,1' / '0-1' -> {0, 1}; 'auto' -> :func:`auto_cpus` for loop rate ``rate_hz`` (Hz):
+    one CPU, the least occupied by other graphs' nodes, the lowest on a tie, or above 500 Hz every
+    allowed CPU; None, '' or 'none' -> None (no pinning)."""
     if text is None or (isinstance(text, str) and text.strip().lower() in ("", "none", "off")):
         return None
     if isinstance(text, str) and text.strip().lower() == "auto":
-        return {auto_cpu()}
+        return auto_cpus(rate_hz)
     cpus: set[int] = set()
     try:
         if isinstance(text, str):

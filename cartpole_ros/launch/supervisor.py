@@ -130,7 +130,8 @@ RESET_CALL_TIMEOUT_S = 3.0
 STANDBY_START_PRIORITY = 1  # SCHED_FIFO of a standby making its node (processes.raise_to_fifo)
 # Default CPU pinning of the node processes: "auto" = all three on one CPU, the
 # lowest this process may use that no other graph's nodes are pinned to (options.auto_cpu;
-# "none" = no pinning).  Measured on the 2-core
+# "none" = no pinning), and above 500 Hz every allowed CPU (options.auto_cpus says why:
+# at 1 kHz the nodes need 92 % of one CPU).  At 500 Hz, measured on the 2-core
 # machine, real time, 10 s runs of the three nodes with other developers' load
 # (load average 1.2-2.7), 10 runs each, medians (range):
 #   not pinned:    sample->command p50 0.81 ms (0.72-1.09), p99 2.9 ms (2.0-12.7),
@@ -253,7 +254,7 @@ class LaunchOptions:
         self.reference_steps = tuple(
             s if isinstance(s, ReferenceStep) else parse_reference_step(s) for s in self.reference_steps
         )
-        self.cpus = parse_cpu_affinity(self.cpu_affinity)
+        self.cpus = parse_cpu_affinity(self.cpu_affinity, self.loop_rate_hz())
         if self.record is not None and not isinstance(self.record, RecordSpec):
             self.record = RecordSpec(Path(self.record), self.storage)
         if self.record is not None:
@@ -275,6 +276,19 @@ class LaunchOptions:
         if self.graph_check is None:
             self.graph_check = any(n not in self.commands for n in self.nodes)
         return self
+
+
+    def loop_rate_hz(self) -> float | None:
+        """The plant's sampling rate, Hz (a -p override, else the params file), or None if not known."""
+        for value in (self.node_params.get("plant", {}).get("sensor_rate_hz"),
+                      node_parameter(self.params, "plant", "sensor_rate_hz"),
+                      node_parameter(self.params, "plant", "rate_hz")):
+            try:
+                if value is not None and math.isfinite(float(value)):
+                    return float(value)
+            except (TypeError, ValueError):
+                pass  # a bad value is the plant's to refuse, with its own message
+        return None
 
 
 class Launcher:
