@@ -331,6 +331,11 @@ def test_second_publisher_is_an_error_naming_both(tmp_path):
                    30, what="plant: second publisher")
         wait_until(lambda: "second publisher on /cartpole/voltage_cmd" in p.diag_messages.get("controller_node", ""),
                    30, what="controller: second publisher")
+        # A participant that has just joined shows its endpoints before its node's name (rmw gives
+        # "_NODE_NAME_UNKNOWN_" until then, said as "a node not yet discovered by name"; 852f9ca run 2
+        # read that first message): the diagnostics of the next second name both.
+        wait_until(lambda: "/plant_node and another /plant_node" in p.diag_messages.get("plant_node", ""), 30,
+                   what="plant: the second publisher named")
         msg = p.diag_messages["plant_node"]
         print(f"\nplant diagnostics: {msg}")
         assert "/plant_node and another /plant_node" in msg
