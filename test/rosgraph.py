@@ -42,6 +42,18 @@ def unique_domain_id() -> int:
     return domain
 
 
+def consecutive_domain_ids(count: int) -> list[int]:
+    """``count`` ids ``base, base + 1, ...`` for a command that takes a ``--domain-base`` (all valid).
+
+    :func:`unique_domain_id` twice is not enough: at the end of a block (39, 101) the next id
+    is not ``base + 1``, and ``cartpole montecarlo --domain-base 101 --graph 2`` is refused
+    (a run beside two CPU hogs drew 101 from its pid)."""
+    while True:
+        ids = [unique_domain_id() for _ in range(count)]
+        if ids == list(range(ids[0], ids[0] + count)):
+            return ids
+
+
 def ros_env(domain_id: int, **extra: str) -> dict:
     env = dict(os.environ)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"

@@ -26,7 +26,8 @@ from cartpole_ros.montecarlo.results import read_table
 from cartpole_ros.paths import config_path
 from cartpole_ros.simulate import simulate
 
-from rosgraph import PYTHON, REPO, ros_env, unique_domain_id
+import rosgraph
+from rosgraph import PYTHON, REPO, consecutive_domain_ids, ros_env, unique_domain_id
 
 pytestmark = pytest.mark.slow
 
@@ -71,8 +72,7 @@ def test_graph_equals_simulate_on_every_metric(case: mc_cases.Case, tmp_path: Pa
 
 
 def test_cli_graph_path_worst_cases(tmp_path: Path) -> None:
-    base = unique_domain_id()
-    unique_domain_id()  # base + 1 is ours too (the two graph runs)
+    base = consecutive_domain_ids(2)[0]  # base + 1 is ours too (the two graph runs)
     out = tmp_path / "mc"
     argv = [PYTHON, "-m", "cartpole_ros.cli", "montecarlo", "--cases", "6", "--seed", "2", "--duration", "2.5",
             "--tol", "cart_viscous_friction=0:5.4", "--tol", "M=20%", "--graph", "2", "--domain-base", str(base),
@@ -90,3 +90,10 @@ def test_cli_graph_path_worst_cases(tmp_path: Path) -> None:
     for r in rows:
         assert (Path(r["bag"]) / "metadata.yaml").is_file() and (Path(r["bag"]) / "params.yaml").is_file()
     assert "## Graph path" in (out / "summary.md").read_text()
+
+
+def test_consecutive_domain_ids_skip_the_end_of_a_block(monkeypatch) -> None:
+    # The pid-drawn counter at 101, the last valid id: unique_domain_id() twice gives 101 then 1.
+    monkeypatch.setattr(rosgraph, "_next_domain", [d for lo, hi in rosgraph._DOMAIN_BLOCKS for d in range(lo, hi + 1)].index(101))
+    ids = consecutive_domain_ids(2)
+    assert ids[1] == ids[0] + 1 and ids[1] <= 101, ids
