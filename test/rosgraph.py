@@ -27,13 +27,14 @@ BIN = Path(sys.executable).parent
 # Domain ids 0-101 are valid on Linux with Fast DDS defaults. Each pytest process
 # takes a block from its pid, then counts up, so two concurrent runs rarely meet.
 _DOMAIN_BLOCKS = [(1, 39), (70, 101)]
+DOMAIN_IDS = [d for lo, hi in _DOMAIN_BLOCKS for d in range(lo, hi + 1)]
 _next_domain = None
 
 
 def unique_domain_id() -> int:
     """A domain id for one graph; override the base with CARTPOLE_TEST_DOMAIN."""
     global _next_domain
-    ids = [d for lo, hi in _DOMAIN_BLOCKS for d in range(lo, hi + 1)]
+    ids = DOMAIN_IDS
     if _next_domain is None:
         base = os.environ.get("CARTPOLE_TEST_DOMAIN")
         _next_domain = ids.index(int(base)) if base and int(base) in ids else os.getpid() % len(ids)

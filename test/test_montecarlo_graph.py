@@ -94,6 +94,6 @@ def test_cli_graph_path_worst_cases(tmp_path: Path) -> None:
 
 def test_consecutive_domain_ids_skip_the_end_of_a_block(monkeypatch) -> None:
     # The pid-drawn counter at 101, the last valid id: unique_domain_id() twice gives 101 then 1.
-    monkeypatch.setattr(rosgraph, "_next_domain", [d for lo, hi in rosgraph._DOMAIN_BLOCKS for d in range(lo, hi + 1)].index(101))
+    monkeypatch.setattr(rosgraph, "_next_domain", rosgraph.DOMAIN_IDS.index(101))
     ids = consecutive_domain_ids(2)
     assert ids[1] == ids[0] + 1 and ids[1] <= 101, ids
