@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
 import select
 import signal
+from collections.abc import Iterator
 from types import FrameType
 from typing import Any
 
@@ -98,6 +100,29 @@ class SignalSafeEvent:
                 os.close(fd)
             except OSError:
                 pass
+
+
+@contextlib.contextmanager
+def tool_node(prefix: str) -> Iterator[Any]:
+    """A node ``{prefix}_{pid}`` in an rclpy context of its own, for a command-line tool (record, play).
+
+    rcl never sees the tool's command line (it is ours, not rcl's) and installs no signal handlers
+    (:class:`StopFlag` does).  On the way out -- the body raising included -- the node is destroyed
+    and the context shut down, so a caller's error handling runs with rclpy already gone."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    context = Context()
+    rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = rclpy.create_node(f"{prefix}_{os.getpid()}", context=context, start_parameter_services=False)
+        try:
+            yield node
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
 
 
 class StopFlag:

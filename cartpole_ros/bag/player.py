@@ -25,7 +25,6 @@
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from dataclasses import dataclass
@@ -33,7 +32,8 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from cartpole_ros.bag.reader import BagReader, open_bag
-from cartpole_ros.bag.common import SignalSafeEvent, StopFlag, message_class, normalize_topic, print_counts, ros_environment
+from cartpole_ros.bag.common import (SignalSafeEvent, StopFlag, message_class, normalize_topic, print_counts,
+                                     ros_environment, tool_node)
 from cartpole_ros.errors import CartpoleError
 
 CLOCK_TOPIC = "/clock"
@@ -155,71 +155,58 @@ def _sleep_until(target: float, stop: SignalSafeEvent) -> None:
 
 def run_player(options: PlayOptions, out: TextIO = sys.stdout, err: TextIO = sys.stderr) -> dict[str, int]:
     """Play the bag (until the end, or until SIGINT/SIGTERM with ``loop``); per-topic counts."""
-    import rclpy
-    from rclpy.context import Context
     from rclpy.duration import Duration
-    from rclpy.signals import SignalHandlerOptions
 
     from cartpole_ros.bag import qos as qosmod
 
     bag, remaps = _validate(options)
     where = ros_environment()  # before rclpy.init: the same discovery default as `cartpole launch`
-    with bag, StopFlag() as stop:
-        context = Context()
-        rclpy.init(args=[], context=context,  # not sys.argv: the command line is ours, not rcl's
-                   signal_handler_options=SignalHandlerOptions.NO)
-        try:
-            node = rclpy.create_node(
-                f"cartpole_player_{os.getpid()}", context=context, start_parameter_services=False
-            )
-            outs: dict[str, _Out] = {}
-            for topic in bag.topics:
-                info = bag.info.topics[topic]
-                cls = message_class(info.msgtype)
-                assert cls is not None
-                name = remaps.get(topic, topic)
-                profile = qosmod.publisher_qos(info.offered_qos, options.depth)
-                outs[topic] = _Out(topic, name, node.create_publisher(cls, name, profile))
-            clock_pub = None
-            if options.clock_hz is not None:
-                from rosgraph_msgs.msg import Clock
+    with bag, StopFlag() as stop, tool_node("cartpole_player") as node:
+        outs: dict[str, _Out] = {}
+        for topic in bag.topics:
+            info = bag.info.topics[topic]
+            cls = message_class(info.msgtype)
+            assert cls is not None
+            name = remaps.get(topic, topic)
+            profile = qosmod.publisher_qos(info.offered_qos, options.depth)
+            outs[topic] = _Out(topic, name, node.create_publisher(cls, name, profile))
+        clock_pub = None
+        if options.clock_hz is not None:
+            from rosgraph_msgs.msg import Clock
 
-                clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, qosmod.publisher_qos([], 10))
-            all_outs = list(outs.values())
-            # /clock too: its first messages carry the bag's start time, its last the end.
-            waited = all_outs + ([_Out(CLOCK_TOPIC, CLOCK_TOPIC, clock_pub)] if clock_pub is not None else [])
-            if all_outs:
-                matched = _wait_for_subscribers(node, waited, options.wait, stop.event)
-                if matched:
-                    _sleep_until(time.monotonic() + MATCH_GRACE_S, stop.event)
-                alone = [o.name for o in waited if o.publisher.get_subscription_count() == 0]
-                if matched:
-                    state = "subscribers matched"
-                elif alone:
-                    state = f"no subscriber matched in {options.wait:g} s on {', '.join(alone)}"
-                else:
-                    state = f"not every subscriber in the graph matched in {options.wait:g} s"
-                print(
-                    "cartpole play: "
-                    + state
-                    + f"; playing on {where}",
-                    file=err,
-                    flush=True,
-                )
-            started = time.monotonic()
-            from cartpole_ros.progress import progress_enabled
-
-            progress = _Progress(
-                out, progress_enabled(out) if options.progress is None else options.progress, bag.info.duration_ns
+            clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, qosmod.publisher_qos([], 10))
+        all_outs = list(outs.values())
+        # /clock too: its first messages carry the bag's start time, its last the end.
+        waited = all_outs + ([_Out(CLOCK_TOPIC, CLOCK_TOPIC, clock_pub)] if clock_pub is not None else [])
+        if all_outs:
+            matched = _wait_for_subscribers(node, waited, options.wait, stop.event)
+            if matched:
+                _sleep_until(time.monotonic() + MATCH_GRACE_S, stop.event)
+            alone = [o.name for o in waited if o.publisher.get_subscription_count() == 0]
+            if matched:
+                state = "subscribers matched"
+            elif alone:
+                state = f"no subscriber matched in {options.wait:g} s on {', '.join(alone)}"
+            else:
+                state = f"not every subscriber in the graph matched in {options.wait:g} s"
+            print(
+                "cartpole play: "
+                + state
+                + f"; playing on {where}",
+                file=err,
+                flush=True,
             )
-            _play(bag, options, outs, clock_pub, progress, stop.event)
-            progress.end()
-            elapsed = time.monotonic() - started
-            for o in waited:
-                o.publisher.wait_for_all_acked(Duration(seconds=2.0))
-            node.destroy_node()
-        finally:
-            rclpy.try_shutdown(context=context)
+        started = time.monotonic()
+        from cartpole_ros.progress import progress_enabled
+
+        progress = _Progress(
+            out, progress_enabled(out) if options.progress is None else options.progress, bag.info.duration_ns
+        )
+        _play(bag, options, outs, clock_pub, progress, stop.event)
+        progress.end()
+        elapsed = time.monotonic() - started
+        for o in waited:
+            o.publisher.wait_for_all_acked(Duration(seconds=2.0))
     counts = {o.topic: o.count for o in outs.values()}
     total = sum(counts.values())
     print_counts(out, f"played {total} messages in {elapsed:.3f} s (rate {options.rate:g}) from {options.bagdir}",

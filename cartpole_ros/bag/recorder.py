@@ -43,16 +43,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-import rclpy
-from rclpy.context import Context
 from rclpy.exceptions import InvalidHandle
-from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import Connection, Qos, QosReliability
 from rosbags.rosbag2 import Writer
 
 from cartpole_ros import topics
 from cartpole_ros.bag import qos as qosmod
-from cartpole_ros.bag.common import SignalSafeEvent, StopFlag, message_class, normalize_topic, print_counts, ros_environment
+from cartpole_ros.bag.common import (SignalSafeEvent, StopFlag, message_class, normalize_topic, print_counts,
+                                     ros_environment, tool_node)
 from cartpole_ros.bag.format import jazzy_typestore, one_line
 from cartpole_ros.bag.writer import checkpoint, open_writer
 from cartpole_ros.errors import CartpoleError
@@ -385,14 +383,9 @@ def run_recorder(
     faulthandler.register(STACK_DUMP_SIGNAL, file=sys.stderr, all_threads=True)
     recorder = None
     with StopFlag() as stop:
-        context = Context()
-        rclpy.init(args=[], context=context,  # not sys.argv: the command line is ours, not rcl's
-                   signal_handler_options=SignalHandlerOptions.NO)
         try:
-            node = rclpy.create_node(
-                f"cartpole_recorder_{os.getpid()}", context=context, start_parameter_services=False
-            )
-            try:
+            # Inside the handler below: if rclpy cannot start or make the node, the writer is still closed.
+            with tool_node("cartpole_recorder") as node:
                 recorder = Recorder(node, writer, options, log)
                 log.info(f"recording to {options.output} ({options.storage}) on {where}")
                 _loop(recorder, writer, options, stop.event, log, where)
@@ -404,8 +397,6 @@ def run_recorder(
                     log.info("warning: no messages recorded"
                              + ("" if recorder.publishers_found else
                                 " (no publisher of a recorded topic was ever found) " + recorder.graph_hint(where)))
-            finally:
-                node.destroy_node()
         except BaseException as exc:
             faulthandler.cancel_dump_traceback_later()
             if isinstance(exc, OSError) and exc.errno in NO_SPACE:
@@ -418,8 +409,6 @@ def run_recorder(
             if isinstance(exc, OSError):
                 raise CartpoleError(f"{options.output}: writing failed: {one_line(exc)}") from None
             raise
-        finally:
-            rclpy.try_shutdown(context=context)
         try:
             writer.close()
         except OSError as exc:
