@@ -78,3 +78,56 @@ def no_process_left_behind(request):
         _kill(pid for pid, _ in left)
         lines = "\n".join(f"  pid {pid}: {cmd[:300]}" for pid, cmd in left)
         pytest.fail(f"{request.node.name} left {len(left)} process(es) running (killed now):\n{lines}", pytrace=False)
+
+
+# CPU time the hypervisor took from this virtual machine while a test ran: the "steal" column of each
+# cpuN line of /proc/stat.  A real-time loop cannot keep its period while the host takes its CPU away: in a
+# quiet full run (63b1070, run 4) both CPUs lost 150-250 ms of every 500 ms for seconds at a time, and the
+# respawn test failed inside that storm.  A failing test's report says how much was taken, so that cause is
+# told apart from the code's; the terminal summary lists every test that lost more than STEAL_NOTE_MS.
+STEAL_NOTE_MS = 1000.0
+_STEAL_AT_START = pytest.StashKey[float]()
+_STOLEN: list[tuple[str, float]] = []
+
+
+def steal_ms(proc_stat: str, ticks_per_s: float) -> float:
+    """Milliseconds of steal summed over the per-CPU lines of a /proc/stat text (field 8 after the name)."""
+    ticks = sum(int(line.split()[8]) for line in proc_stat.splitlines()
+                if line.startswith("cpu") and not line.startswith("cpu "))
+    return ticks * 1000.0 / ticks_per_s
+
+
+def _steal_now() -> float | None:
+    try:
+        with open("/proc/stat") as f:
+            return steal_ms(f.read(), os.sysconf("SC_CLK_TCK"))
+    except (OSError, IndexError, ValueError):  # not Linux, or an older layout: no figure rather than a wrong one
+        return None
+
+
+def pytest_runtest_setup(item):
+    now = _steal_now()
+    if now is not None:
+        item.stash[_STEAL_AT_START] = now
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    report = outcome.get_result()
+    start, now = item.stash.get(_STEAL_AT_START, None), _steal_now()
+    if start is None or now is None:
+        return
+    stolen = now - start
+    if report.failed:
+        report.sections.append(("VM steal", f"the hypervisor took {stolen:.0f} ms of CPU (both CPUs summed) "
+                                            f"from this machine since {item.nodeid} started"))
+    if report.when == "teardown" and stolen > STEAL_NOTE_MS:
+        _STOLEN.append((item.nodeid, stolen))
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _STOLEN:
+        terminalreporter.section("VM steal")
+        for nodeid, stolen in _STOLEN:
+            terminalreporter.write_line(f"{stolen:8.0f} ms of CPU taken by the hypervisor during {nodeid}")
