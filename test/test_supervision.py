@@ -459,7 +459,9 @@ def held_again_after(series, died: float, hold_s: float = 1.0, tol: float = 0.1,
 def test_respawn_controller_and_observer(tmp_path):
     env = ros_env(unique_domain_id(), ROS_LOG_DIR=str(tmp_path / "logs"))
     bag = tmp_path / "bag"
-    proc = launch(["--duration", "24", "--record", str(bag), "--respawn", "controller,observer"], env)
+    # No --duration: the run ends with SIGINT once both respawns are seen and the loop has run 2 s after the
+    # second -- a fixed 24 s ran out first in a full run where the VM's host took 6.6 s of CPU (docs/reliability.md).
+    proc = launch(["--record", str(bag), "--respawn", "controller,observer"], env)
     out = Output(proc)
     watcher = subprocess.Popen([PYTHON, "-c", READBACK_WATCHER], env=env, cwd=REPO, stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True, start_new_session=True)
@@ -483,6 +485,10 @@ def test_respawn_controller_and_observer(tmp_path):
             pid = _current_pid(out, name)
             os.kill(pid, signal.SIGKILL)
             kills.append((name, time.time()))
+        wait_until(lambda: out.text().count("loop closed again") == 2, 30, what="the loop closed again twice")
+        mark = len(readback.lines)
+        wait_until(lambda: commanded_since(mark) >= 1000, 60, what="1000 commanded samples after the last respawn")
+        os.kill(proc.pid, signal.SIGINT)  # a clean stop, as Ctrl-C: status 0, the bag closed
         status = proc.wait(timeout=120)
         out.join()
     finally:
