@@ -97,7 +97,11 @@ def test_real_time_graph_at_1khz_holds_the_pendulum(tmp_path):
     ts = (t - t[0]) / 1e9
     print(f"\n1 kHz real time: {t.size} samples, max |theta| {np.max(np.abs(theta)):.4f} rad, "
           f"final x {x[-1]:.4f} m (reference {STEP_M} m from {STEP_AT_S} s), over {ts[-1]:.2f} s")
-    print(out[-6000:])  # the launcher's and the nodes' summaries, for a failure
+    # for a failure: the CPUs (this process's and the plant's) and the launcher's start and end; a quiet full
+    # run failed here twice (docs/reliability.md) while the test alone passed, and the cause is not found
+    print(f"CPUs allowed to this process {sorted(allowed)}, plant on {sorted(cpus)}, plant threads {prios}")
+    print(out[:3000])
+    print(out[-6000:])  # the launcher's and the nodes' summaries
     assert np.max(np.abs(theta)) < 0.1, (np.max(np.abs(theta)), out[-4000:])  # held up all the way
     assert np.max(np.abs(x)) < 0.4  # never near the rail's end
     late = x[ts > ts[-1] - 0.5]
