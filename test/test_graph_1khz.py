@@ -97,8 +97,8 @@ def test_real_time_graph_at_1khz_holds_the_pendulum(tmp_path):
     ts = (t - t[0]) / 1e9
     print(f"\n1 kHz real time: {t.size} samples, max |theta| {np.max(np.abs(theta)):.4f} rad, "
           f"final x {x[-1]:.4f} m (reference {STEP_M} m from {STEP_AT_S} s), over {ts[-1]:.2f} s")
-    # for a failure: the CPUs (this process's and the plant's) and the launcher's start and end; a quiet full
-    # run failed here twice (docs/reliability.md) while the test alone passed, and the cause is not found
+    # for a failure: the CPUs (this process's and the plant's) and the launcher's start and end; the loop fell
+    # behind in 2 of 15 quiet runs of this test alone and in a full run (docs/reliability.md), cause not found
     print(f"CPUs allowed to this process {sorted(allowed)}, plant on {sorted(cpus)}, plant threads {prios}")
     print(out[:3000])
     print(out[-6000:])  # the launcher's and the nodes' summaries

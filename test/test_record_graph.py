@@ -265,8 +265,8 @@ def test_launch_record_checked_from_outside(tmp_path: Path) -> None:
     print(f"launch --duration 15 --record: {launch_s:.1f} s wall; bag vs outside subscriber: {report}")
     # docs/bags.md: the bag holds every message the subscriber saw, and the recorder's own count
     # is what its file holds (a message counted but not written, or dropped, turns this red)
-    said = {line.split()[1]: int(line.split()[2]) for line in out.splitlines()
-            if line.startswith("[recorder]") and len(line.split()) == 3 and line.split()[1] in LOOP_TOPICS}
+    rows = (line.split() for line in out.splitlines() if line.startswith("[recorder]"))
+    said = {row[1]: int(row[2]) for row in rows if len(row) == 3 and row[1] in LOOP_TOPICS}
     for topic, (in_bag, outside) in report.items():
         assert outside > 5000, (topic, report)  # 15 s at 500 Hz = 7500
         assert in_bag >= outside, (topic, report)

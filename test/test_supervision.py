@@ -471,6 +471,11 @@ def test_respawn_controller_and_observer(tmp_path):
         """Non-zero applied voltages heard from outside after line ``mark``: the loop commanding."""
         return sum(1 for line in readback.lines[mark:] if len(line.split()) == 2 and float(line.split()[1]) != 0.0)
 
+    def commanding_for_2_s(what: str) -> None:
+        """The loop running (again): 1000 commanded samples (2 s at 500 Hz) seen from outside from now on."""
+        mark = len(readback.lines)
+        wait_until(lambda: commanded_since(mark) >= 1000, 60, what=what)
+
     kills: list[tuple[str, float]] = []
     try:
         wait_until(lambda: out.has("plant released"), 90, what="the recording to start")
@@ -479,15 +484,12 @@ def test_respawn_controller_and_observer(tmp_path):
         for name, wait_for in (("controller_node", None), ("observer_node", "loop closed again")):
             if wait_for:
                 wait_until(lambda: out.has(wait_for), 30, what=wait_for)
-            # the loop running (again): 1000 commanded samples (2 s at 500 Hz) seen from outside
-            mark = len(readback.lines)
-            wait_until(lambda: commanded_since(mark) >= 1000, 60, what="1000 commanded samples")
+            commanding_for_2_s("1000 commanded samples")
             pid = _current_pid(out, name)
             os.kill(pid, signal.SIGKILL)
             kills.append((name, time.time()))
         wait_until(lambda: out.text().count("loop closed again") == 2, 30, what="the loop closed again twice")
-        mark = len(readback.lines)
-        wait_until(lambda: commanded_since(mark) >= 1000, 60, what="1000 commanded samples after the last respawn")
+        commanding_for_2_s("1000 commanded samples after the last respawn")
         os.kill(proc.pid, signal.SIGINT)  # a clean stop, as Ctrl-C: status 0, the bag closed
         status = proc.wait(timeout=120)
         out.join()
