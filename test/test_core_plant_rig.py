@@ -61,13 +61,17 @@ def test_shipped_profile_is_udp_on_loopback_without_builtin_transports():
 # --------------------------------------------------------------------------- real-time decisions
 
 class FakeSystem(realtime.System):
-    def __init__(self, tids=(1, 2, 3), deny=None, mlock_error=None):
+    def __init__(self, tids=(1, 2, 3), deny=None, mlock_error=None, names=None):
         self.tids, self.deny, self.mlock_error = list(tids), deny, mlock_error
+        self.names = names or {}
         self.fifo: dict[int, int] = {}
         self.other: list[int] = []
 
     def thread_ids(self):
         return self.tids
+
+    def thread_name(self, tid):
+        return self.names.get(tid, "python")
 
     def set_fifo(self, tid, priority):
         if self.deny is not None and tid == self.deny:
@@ -87,6 +91,15 @@ def test_every_thread_goes_to_fifo_and_memory_is_locked():
     out = realtime.apply_scheduling(50, True, sys_)
     assert sys_.fifo == {1: 50, 2: 50, 3: 50}
     assert out.value == "SCHED_FIFO 50, memory locked" and out.notice is None
+
+
+def test_fast_dds_resend_thread_stays_at_normal_scheduling():
+    # Fast DDS' asynchronous sender re-sends to slow readers; at SCHED_FIFO it starved them (realtime doc)
+    sys_ = FakeSystem(tids=(1, 2, 3, 4), names={1: "python", 2: "dds.asyn.0.0", 3: "dds.ev.0", 4: "dds.udp.7412"})
+    out = realtime.apply_scheduling(50, True, sys_)
+    assert sys_.fifo == {1: 50, 3: 50, 4: 50} and sys_.other == [2]
+    assert out.threads == 3 and out.normal_threads == 1
+    assert out.line == "scheduling: SCHED_FIFO 50, memory locked (3 threads; 1 Fast DDS re-send thread(s) at SCHED_OTHER)"
 
 
 def test_refused_fifo_is_all_or_nothing_with_one_notice():

@@ -25,12 +25,14 @@ pytestmark = pytest.mark.slow
 STEP_M, STEP_AT_S, DURATION_S = 0.2, 1.5, 5.0
 
 
-def _thread_priorities(pid: int) -> list[tuple[int, int]]:
-    """(policy, priority) of every thread of process ``pid``, from the OS."""
+def _thread_priorities(pid: int) -> list[tuple[int, int, str]]:
+    """(policy, priority, name) of every thread of process ``pid``, from the OS."""
     out = []
     for tid in os.listdir(f"/proc/{pid}/task"):
         try:
-            out.append((os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority))
+            with open(f"/proc/{pid}/task/{tid}/comm") as f:
+                name = f.read().strip()
+            out.append((os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority, name))
         except OSError:
             pass  # a thread that ended meanwhile
     return out
@@ -80,9 +82,12 @@ def test_real_time_graph_at_1khz_holds_the_pendulum(tmp_path):
     # and the loop fell in 2 of ~10 suite runs; launch/options.auto_cpus), read from /proc
     allowed = os.sched_getaffinity(0)
     assert cpus == (allowed if len(allowed) > 1 else {min(allowed)}), (cpus, allowed)
-    fifo = [p for policy, p in prios if policy == os.SCHED_FIFO]
+    fifo = [p for policy, p, _name in prios if policy == os.SCHED_FIFO]
     if fifo:
-        assert len(fifo) == len(prios), prios  # every thread real-time
+        # every thread real-time but Fast DDS' re-send thread (dds.asyn...), at normal scheduling (nodes/realtime.py)
+        resend = [(policy, name) for policy, _p, name in prios if name.startswith("dds.asyn")]
+        assert resend and all(policy == os.SCHED_OTHER for policy, _name in resend), prios
+        assert len(fifo) == len(prios) - len(resend), prios
         base = min(fifo)
         assert sorted(fifo).count(base + 1) == 1 and max(fifo) == base + 1, prios
     params = yaml.safe_load((bag / "params.yaml").read_text())

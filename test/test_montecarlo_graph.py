@@ -80,7 +80,10 @@ def test_cli_graph_path_worst_cases(tmp_path: Path) -> None:
     res = subprocess.run(argv, cwd=REPO, env=ros_env(base), capture_output=True, text=True, timeout=1200)
     assert res.returncode == 0, res.stdout + res.stderr
     rows = list(csv.DictReader((out / "graph.csv").open()))
-    assert len(rows) == 2 and all(r["agree"] == "true" for r in rows), rows
+    # the CLI's output names a failed run's error (and its log) or the metrics that differ; the logs' ends
+    # say why (a CI run once had one of the two runs fail with only its truncated row shown)
+    logs = "".join(f"\n--- {p.name}:\n{p.read_text(errors='replace')[-3000:]}" for p in sorted((out / "graph").glob("*.log")))
+    assert len(rows) == 2 and all(r["agree"] == "true" for r in rows), res.stdout + res.stderr + logs
     assert {r["_domain_id"] for r in rows} == {str(base), str(base + 1)}
     fast = read_table(out / "results.csv")
     worst = sorted(fast, key=lambda r: (severity(r), r["case"]))[:2]

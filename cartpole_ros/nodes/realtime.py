@@ -1,12 +1,19 @@
 """Real-time scheduling of a node process: SCHED_FIFO, locked memory, garbage collection off the hot path.
 
 As ros2_control's ``ros2_control_node`` does (SCHED_FIFO priority 50 when the OS
-allows it, a one-line notice otherwise), every cartpole node puts *all* its threads
+allows it, a one-line notice otherwise), every cartpole node puts its threads
 -- the executor's, Fast DDS' receive/event threads, the plant's sampling and
 publishing threads -- at SCHED_FIFO ``rt_priority`` right after the node is
-created.  Threads created later inherit the policy; the plant's sampling thread then
-raises itself one priority above the rest (plant_node._above_the_loop).  Measured (docs/reliability.md):
-beside three CPU-bound processes at normal priority the loop keeps its period only
+created, all but one: Fast DDS' asynchronous sender (thread name ``dds.asyn...``)
+stays at normal scheduling (:data:`NORMAL_THREAD_PREFIXES`).  The loop's own messages do
+not go through it (rmw_fastrtps publishes synchronously: 0.03 s of its CPU in a 5 s
+run at 1 kHz); it re-sends what a slow reader asked again for.  At SCHED_FIFO, after a
+1 kHz graph's recorder was stopped for 2.5 s, those re-sends took 40-60 % of a CPU in
+each node, starved the normal-priority recorder and launcher that had asked for them,
+and the loop's sample-to-command latency p99 went to 10.9-12.3 ms (2.1-2.4 ms with the
+sender at normal scheduling, docs/reliability.md).  Threads created later inherit the
+policy; the plant's sampling thread then raises itself one priority above the rest
+(plant_node._above_the_loop).  Measured (docs/reliability.md): beside three CPU-bound processes at normal priority the loop keeps its period only
 this way.
 
 * ``rt_priority`` (integer, default 50, or ``$CARTPOLE_RT_PRIORITY``): 1..99 =
@@ -41,6 +48,9 @@ ENV_PRIORITY = "CARTPOLE_RT_PRIORITY"
 DEFAULT_PRIORITY = 50  # ros2_control_node's
 GC_YOUNG_EVERY_S = 0.1
 MCL_CURRENT, MCL_FUTURE = 1, 2
+# Threads kept at SCHED_OTHER in a real-time node (by the start of their name, /proc/self/task/TID/comm):
+# Fast DDS' asynchronous sender, which re-sends to slow readers (module doc).
+NORMAL_THREAD_PREFIXES = ("dds.asyn",)
 
 
 class RealtimeError(CartpoleError):
@@ -70,6 +80,7 @@ class Outcome:
     threads: int
     memory_locked: bool
     notice: str | None
+    normal_threads: int = 0  # kept at SCHED_OTHER (NORMAL_THREAD_PREFIXES)
 
     @property
     def value(self) -> str:
@@ -78,7 +89,8 @@ class Outcome:
 
     @property
     def line(self) -> str:
-        base = f"scheduling: {self.value} ({self.threads} threads)"
+        base = f"scheduling: {self.value} ({self.threads} threads"
+        base += f"; {self.normal_threads} Fast DDS re-send thread(s) at SCHED_OTHER)" if self.normal_threads else ")"
         return base + (f"; {self.notice}" if self.notice else "")
 
 
@@ -90,6 +102,13 @@ class System:
             return sorted(int(t) for t in os.listdir("/proc/self/task"))
         except OSError:
             return [0]
+
+    def thread_name(self, tid: int) -> str:
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                return f.read().strip()
+        except OSError:
+            return ""
 
     def set_fifo(self, tid: int, priority: int) -> None:
         os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
@@ -109,14 +128,22 @@ class System:
 
 
 def apply_scheduling(priority: int, lock_memory: bool, system: System | None = None) -> Outcome:
-    """Put every thread of this process at SCHED_FIFO ``priority`` (0: SCHED_OTHER); lock memory."""
+    """Put the threads of this process at SCHED_FIFO ``priority`` (0: SCHED_OTHER), all but those named
+    in :data:`NORMAL_THREAD_PREFIXES`, which stay at SCHED_OTHER; lock memory."""
     system = system or System()
     tids = system.thread_ids()
     if priority <= 0:
         return Outcome(priority, "SCHED_OTHER", 0, len(tids), False, "real-time scheduling off (rt_priority 0)")
     done = 0
     problem = None
+    normal = [t for t in tids if system.thread_name(t).startswith(NORMAL_THREAD_PREFIXES)]
     for tid in tids:
+        if tid in normal:
+            try:  # explicitly: it inherited its creator's policy (a standby's SCHED_FIFO 1, launch/processes)
+                system.set_other(tid)
+            except OSError:
+                pass  # ended meanwhile
+            continue
         try:
             system.set_fifo(tid, priority)
             done += 1
@@ -128,7 +155,7 @@ def apply_scheduling(priority: int, lock_memory: bool, system: System | None = N
                 problem = exc.strerror or str(exc)
                 break
     if problem is not None:
-        for tid in tids[:done]:  # all or nothing: a half-FIFO process inverts priorities
+        for tid in [t for t in tids if t not in normal][:done]:  # all or nothing: a half-FIFO process inverts priorities
             try:
                 system.set_other(tid)
             except OSError:
@@ -142,7 +169,7 @@ def apply_scheduling(priority: int, lock_memory: bool, system: System | None = N
         locked = err is None
         if err:
             notice = f"mlockall refused ({err}): memory not locked"
-    return Outcome(priority, "SCHED_FIFO", priority, done, locked, notice)
+    return Outcome(priority, "SCHED_FIFO", priority, done, locked, notice, len(normal))
 
 
 class GcPolicy:
