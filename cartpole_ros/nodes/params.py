@@ -165,7 +165,8 @@ def realtime_params() -> list[Param]:
 
     return [
         Param("rt_priority", "integer",
-              f"SCHED_FIFO priority of all the node's threads (1..99), 0 = normal scheduling; not permitted: "
+              f"SCHED_FIFO priority of the node's threads but Fast DDS' re-send thread (1..99), 0 = normal "
+              f"scheduling; not permitted: "
               f"one-line notice, normal scheduling; default from ${realtime.ENV_PRIORITY} or "
               f"{realtime.DEFAULT_PRIORITY}", read_only=True, lo=0, hi=99,
               default=realtime.default_priority(os.environ)),
