@@ -192,8 +192,11 @@ def test_record_beside_launch(tmp_path: Path) -> None:
         lonely = start([*CARTPOLE, "record", "-o", str(empty), "--duration", "6.5"], env_other,
                        stderr=subprocess.PIPE)
         procs.append(lonely)
-        # --summary: the duration counts from the loop closing (a slow start does not eat it)
-        launch = start([*CARTPOLE, "launch", "--duration", "4", "--summary"], env)
+        # --summary: the duration counts from the loop closing (a slow start does not eat it).
+        # 6 s: a topic this recorder finds later loses its start (docs/bags.md), and discovery of a
+        # new process takes up to 2.5 s plus the 0.5 s rescan; with 4 s a CI run's state_estimate
+        # joined 2.55 s late and had 952 of the 1000 asked for (joint_states 2225).
+        launch = start([*CARTPOLE, "launch", "--duration", "6", "--summary"], env)
         procs.append(launch)
         err_lines: list[str] = []
         reader = threading.Thread(target=lambda: err_lines.extend(iter(rec.stderr.readline, "")), daemon=True)
@@ -219,8 +222,10 @@ def test_record_beside_launch(tmp_path: Path) -> None:
     assert f"on ROS_DOMAIN_ID={domain}, discovery LOCALHOST" in rec_err
     counts, nonfinite = _mcap_read(bag)
     # A free-standing recorder finds topics by periodic discovery, and the launcher starts
-    # the observer last, so a topic can join up to a couple of seconds after the loop closes
+    # the observer last, so a topic can join up to ~3 s after the loop closes: > 1000 of the
+    # ~3000 samples of 6 s asks for the topic to have joined within ~4 s
     # (`cartpole launch --record` is the lossless way: see the next test).
+    print(f"\nfree-standing recorder beside a 6 s launch: {counts}")
     assert counts.get("/cartpole/joint_states", 0) > 1000, (counts, rec_err)
     for topic in LOOP_TOPICS:
         assert counts.get(topic, 0) > 1000, (topic, counts, rec_err)
