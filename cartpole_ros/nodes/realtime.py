@@ -5,16 +5,16 @@ allows it, a one-line notice otherwise), every cartpole node puts its threads
 -- the executor's, Fast DDS' receive/event threads, the plant's sampling and
 publishing threads -- at SCHED_FIFO ``rt_priority`` right after the node is
 created, all but one: Fast DDS' asynchronous sender (thread name ``dds.asyn...``)
-stays at normal scheduling (:data:`NORMAL_THREAD_PREFIXES`).  The loop's own messages do
-not go through it (rmw_fastrtps publishes synchronously: 0.03 s of its CPU in a 5 s
-run at 1 kHz); it re-sends what a slow reader asked again for.  At SCHED_FIFO, after a
-1 kHz graph's recorder was stopped for 2.5 s, those re-sends took 40-60 % of a CPU in
-each node, starved the normal-priority recorder and launcher that had asked for them,
-and the loop's sample-to-command latency p99 went to 10.9-12.3 ms (2.1-2.4 ms with the
-sender at normal scheduling, docs/reliability.md).  Threads created later inherit the
-policy; the plant's sampling thread then raises itself one priority above the rest
-(plant_node._above_the_loop).  Measured (docs/reliability.md): beside three CPU-bound processes at normal priority the loop keeps its period only
-this way.
+stays at normal scheduling (:data:`NORMAL_THREAD_PREFIXES`).  The loop's own messages
+hardly use it (the plant's: 0.03 s of CPU in a 5 s run at 1 kHz); it re-sends what a
+slow reader asks for again.  At SCHED_FIFO, after a 1 kHz graph's recorder was stopped
+for 2.5 s, those re-sends took 40-60 % of a CPU in each node and starved the
+normal-priority recorder and launcher that had asked for them; the loop's
+sample-to-command latency p99 went to 10.7-12.3 ms (1.8-2.4 ms with the sender at
+normal scheduling; docs/reliability.md).  Threads created later inherit the policy;
+the plant's sampling thread then raises itself one priority above the rest
+(plant_node._above_the_loop).  Measured (docs/reliability.md): beside three CPU-bound
+processes at normal priority the loop keeps its period only this way.
 
 * ``rt_priority`` (integer, default 50, or ``$CARTPOLE_RT_PRIORITY``): 1..99 =
   SCHED_FIFO at that priority; 0 = normal scheduling (SCHED_OTHER).  Not permitted
@@ -155,7 +155,8 @@ def apply_scheduling(priority: int, lock_memory: bool, system: System | None = N
                 problem = exc.strerror or str(exc)
                 break
     if problem is not None:
-        for tid in [t for t in tids if t not in normal][:done]:  # all or nothing: a half-FIFO process inverts priorities
+        # all or nothing: a half-FIFO process inverts priorities
+        for tid in [t for t in tids if t not in normal][:done]:
             try:
                 system.set_other(tid)
             except OSError:
