@@ -234,10 +234,49 @@ def test_discovery_range_default_and_user_value_and_cpu_affinity(standin):
     assert f"cpus [{all_cpus[0]}]" in out.getvalue()
 
 
+def _marked_pinned_processes(exclude: set[int]) -> dict[int, list[str]]:
+    """{CPU: ["PID cmdline", ...]} of the processes on this machine, other than ``exclude``, that have
+    CARTPOLE_PARENT_PID in their environment and are pinned to that one CPU -- read here from /proc,
+    not by the code under test, so that a graph left over from an earlier test (or a user's graph
+    beside the suite) is counted and named instead of being taken for "no other graph"."""
+    found: dict[int, list[str]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) in exclude or int(entry) == os.getpid():
+            continue
+        try:
+            environ = Path(f"/proc/{entry}/environ").read_bytes().split(b"\0")
+            cmdline = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            cpus = os.sched_getaffinity(int(entry))
+        except OSError:
+            continue
+        if any(v.startswith(b"CARTPOLE_PARENT_PID=") for v in environ) and len(cpus) == 1:
+            found.setdefault(next(iter(cpus)), []).append(f"{entry} {cmdline[:120]}")
+    return found
+
+
+def _auto_and_what_it_should_be(allowed: list[int], ours: dict[int, int], our_pids: set[int]):
+    """parse_cpu_affinity("auto") and, by the documented rule (the fewest other graphs' nodes, the
+    lowest on a tie), the CPU it should give with our own marked processes ``ours`` ({CPU: count})
+    and whatever else /proc shows; repeated while that /proc reading changes across the call (a
+    leftover process ending meanwhile)."""
+    for _ in range(50):
+        before = _marked_pinned_processes(our_pids)
+        got = parse_cpu_affinity("auto")
+        if _marked_pinned_processes(our_pids) == before:
+            count = {cpu: len(before.get(cpu, ())) + ours.get(cpu, 0) for cpu in allowed}
+            return got, {min(allowed, key=lambda cpu: (count[cpu], cpu))}, before
+        time.sleep(0.1)
+    raise AssertionError("the marked processes on this machine kept changing for 5 s")
+
+
 def test_auto_cpu_avoids_the_cpu_of_another_graphs_nodes():
     """'auto' pins to the lowest allowed CPU, unless another launcher's nodes (processes with the
     launcher's CARTPOLE_PARENT_PID in their environment) are pinned to it: then the next one.
-    A pinned process without the marker is not a rig node and does not count."""
+    A pinned process without the marker is not a rig node and does not count.
+
+    Other graphs' nodes already on the machine (in one suite run beside two CPU-bound processes,
+    'auto' answered CPU 0 with our three on it, so at least three marked processes were pinned to
+    CPU 1) are read from /proc by the test itself, named in the failure, and counted by the rule."""
     allowed = sorted(os.sched_getaffinity(0))
     env = dict(os.environ)
     env.pop("CARTPOLE_PARENT_PID", None)
@@ -245,18 +284,25 @@ def test_auto_cpu_avoids_the_cpu_of_another_graphs_nodes():
     marked = []
     try:
         os.sched_setaffinity(plain.pid, {allowed[0]})
-        assert parse_cpu_affinity("auto") == {allowed[0]}
+        got, expected, others = _auto_and_what_it_should_be(allowed, {}, {plain.pid})
+        assert got == expected, f"others pinned: {others}"
+        if not others:
+            assert got == {allowed[0]}
         for _ in range(3):  # a graph's three nodes on the lowest CPU
             proc = subprocess.Popen(["sleep", "60"], env={**env, "CARTPOLE_PARENT_PID": "1"})
             marked.append(proc)
             os.sched_setaffinity(proc.pid, {allowed[0]})
-        expected = allowed[1] if len(allowed) > 1 else allowed[0]
-        assert parse_cpu_affinity("auto") == {expected}
+        ours = {p.pid for p in marked}
+        got, expected, others = _auto_and_what_it_should_be(allowed, {allowed[0]: 3}, ours | {plain.pid})
+        assert got == expected, f"others pinned: {others}"
+        if not others and len(allowed) > 1:
+            assert got == {allowed[1]}
     finally:
         for proc in (plain, *marked):
             proc.kill()
             proc.wait()
-    assert parse_cpu_affinity("auto") == {allowed[0]}
+    got, expected, others = _auto_and_what_it_should_be(allowed, {}, set())
+    assert got == expected, f"others pinned: {others}"
 
 
 def test_auto_cpu_above_500_hz_gives_the_graph_every_allowed_cpu(tmp_path):
