@@ -303,6 +303,8 @@ def test_auto_cpu_avoids_the_cpu_of_another_graphs_nodes():
             proc.wait()
     got, expected, others = _auto_and_what_it_should_be(allowed, {}, set())
     assert got == expected, f"others pinned: {others}"
+    if not others:
+        assert got == {allowed[0]}
 
 
 def test_auto_cpu_above_500_hz_gives_the_graph_every_allowed_cpu(tmp_path):
