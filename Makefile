@@ -25,7 +25,7 @@ PYCHECK := import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)
 .DEFAULT_GOAL := demo
 
 setup: $(STAMP) $(JS_STAMP)
-	@$(VPY) -m cartpole_ros.ament_env --prefix $(VENV) --quiet
+	@$(VPY) -m cartpole_ros.core.ament_env --prefix $(VENV) --quiet
 
 $(JS_STAMP): $(JS_DIR)/package.json $(JS_DIR)/package-lock.json
 	@if ! command -v npm >/dev/null 2>&1; then \

@@ -1,7 +1,7 @@
 """ament_python setup for cartpole_ros.
 
 Installs the same way under colcon (``colcon build``) and pip (``pip install -e .``).
-Under pip, ``python -m cartpole_ros.ament_env --prefix .venv`` adds the ament index
+Under pip, ``python -m cartpole_ros.core.ament_env --prefix .venv`` adds the ament index
 marker, share/ files and lib/cartpole_ros/ executables that ``ros2 run`` looks for.
 """
 
@@ -24,7 +24,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", sorted(glob("config/*.yaml") + glob("config/*.xml"))),
-        # rig profiles (cartpole_ros.rigs finds them in share/cartpole_ros/config/rigs)
+        # rig profiles (cartpole_ros.core.rigs finds them in share/cartpole_ros/config/rigs)
         (f"share/{PACKAGE}/config/rigs", sorted(glob("config/rigs/*.yaml"))),
         (f"share/{PACKAGE}/urdf", sorted(glob("urdf/*.urdf"))),
         (f"share/{PACKAGE}/foxglove", sorted(glob("foxglove/*.json"))),
@@ -48,10 +48,10 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "cartpole = cartpole_ros.cli:main",
-            "plant_node = cartpole_ros.nodes.plant_node:main",
-            "observer_node = cartpole_ros.nodes.observer_node:main",
-            "controller_node = cartpole_ros.nodes.controller_node:main",
+            "cartpole = cartpole_ros.cli.main:main",
+            "plant_node = cartpole_ros.ros.nodes.plant_node:main",
+            "observer_node = cartpole_ros.ros.nodes.observer_node:main",
+            "controller_node = cartpole_ros.ros.nodes.controller_node:main",
         ],
     },
 )

@@ -1,7 +1,7 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!--
   cartpole_ros: the Fast DDS participant profile the nodes use when ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-  (cartpole_ros/dds_transport.py; why: docs/reliability.md, "Stalls when participants join").
+  (cartpole_ros/ros/dds_transport.py; why: docs/reliability.md, "Stalls when participants join").
 
   The same reach as rmw_fastrtps' own LOCALHOST setting (loopback only, no multicast, 127.0.0.1 as the
   initial peer over 32 participant ids) but UDPv4 only: no shared-memory transport.  Fast DDS 2.14's SHM

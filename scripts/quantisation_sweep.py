@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cartpole_ros.design import design
-from cartpole_ros.gains import load_gains, with_file_gains
-from cartpole_ros.rig import RigParams
-from cartpole_ros.simulate import simulate
+from cartpole_ros.core.design import design
+from cartpole_ros.core.gains import load_gains, with_file_gains
+from cartpole_ros.core.rig import RigParams
+from cartpole_ros.core.simulate import simulate
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
 HEADER = ("| pendulum counts/rev | observer | final x − r (mm) | max abs(x − r) over 20–30 s (mm) | std u over last 5 s (V) |\n"

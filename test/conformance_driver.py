@@ -1,7 +1,7 @@
 """A minimal rig driver node for the conformance tests, with switches that break one rule each.
 
 Test-only (not installed).  It is a small, complete driver over a
-:class:`~cartpole_ros.rig_interface.Rig` (``--backend example`` or ``serial:PORT``):
+:class:`~cartpole_ros.core.rig_interface.Rig` (``--backend example`` or ``serial:PORT``):
 samples on a timer, publishes joint_states and the applied-voltage readback
 stamped with the latch instant, applies a command only when it answers a published
 sample, is finite, well-formed, not stale and not from the future, clamps, runs a
@@ -32,8 +32,8 @@ from collections import deque
 import rclpy
 from rclpy.node import Node
 
-from cartpole_ros import topics
-from cartpole_ros.rig import RigParams
+from cartpole_ros.ros import topics
+from cartpole_ros.core.rig import RigParams
 
 FAULTS = ("none", "no_watchdog", "accepts_nan", "accepts_stale", "accepts_future", "wrong_sign", "no_clamp",
           "wrong_clock", "wrong_rate")
@@ -199,7 +199,7 @@ def main(argv=None) -> int:
         declare[name] = json.loads(value)
     from cartpole_ros.hardware.example_backend import ExampleRig
     from cartpole_ros.hardware.serial_rig import SerialRig, parse_serial_spec
-    from cartpole_ros.rig_interface import RigLimits
+    from cartpole_ros.core.rig_interface import RigLimits
 
     rigp = RigParams()
     limit = 1000.0 if args.fault == "no_clamp" else rigp.voltage_limit  # no_clamp: an amplifier without a limit
@@ -219,7 +219,7 @@ def main(argv=None) -> int:
     # Scheduled as every driver node is (SCHED_FIFO at the nodes' priority; notice where not permitted).
     import os
 
-    from cartpole_ros.nodes.realtime import apply_scheduling, default_priority
+    from cartpole_ros.ros.nodes.realtime import apply_scheduling, default_priority
 
     print(f"conformance_driver: {apply_scheduling(default_priority(os.environ), lock_memory=False).line}", flush=True)
     print(f"conformance_driver: {args.backend}, break={args.fault}", flush=True)

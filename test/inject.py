@@ -13,7 +13,7 @@ import os
 import sys
 import time
 
-from cartpole_ros import topics
+from cartpole_ros.ros import topics
 
 S = 1_000_000_000
 

@@ -81,7 +81,7 @@ def start(cmd: list[str], env: dict, **kw) -> subprocess.Popen:
 
 def stop(proc: subprocess.Popen, grace: float = 5.0) -> int | None:
     """SIGINT the group, then SIGTERM, then SIGKILL; returns the exit code."""
-    from cartpole_ros.process_group import end_group
+    from cartpole_ros.orchestration.process_group import end_group
 
     return end_group(proc, ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)))
 
@@ -129,12 +129,12 @@ def shipped_design(rig=None):
 
     A simulation that must equal the graph simulates this, not ``design()`` made anew: on
     another CPU a new design differs from the committed file in the last digits
-    (cartpole_ros.gains.with_file_gains), and the quantised limit cycle amplifies that.
+    (cartpole_ros.core.gains.with_file_gains), and the quantised limit cycle amplifies that.
     """
-    from cartpole_ros.design import design
-    from cartpole_ros.gains import load_gains, with_file_gains
-    from cartpole_ros.launcher import default_params_path
-    from cartpole_ros.rig import default_rig_path, load_rig
+    from cartpole_ros.core.design import design
+    from cartpole_ros.core.gains import load_gains, with_file_gains
+    from cartpole_ros.orchestration.launch import default_params_path
+    from cartpole_ros.core.rig import default_rig_path, load_rig
 
     gains = load_gains(default_params_path())
     made = design(load_rig(default_rig_path()) if rig is None else rig)

@@ -14,7 +14,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from test_analysis_support import T0_NS, BagBuilder, one_line_error, run_main  # noqa: E402
 
-from cartpole_ros.bag.analysis import analyze_bag  # noqa: E402
+from cartpole_ros.orchestration.bag.analysis import analyze_bag  # noqa: E402
 
 HZ = 500
 PERIOD_NS = 2_000_000

@@ -13,10 +13,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from test_analysis_support import T0_NS, BagBuilder, one_line_error, run_main, simulated_bag  # noqa: E402
 
-from cartpole_ros.design import design  # noqa: E402
-from cartpole_ros.gains import write_gains  # noqa: E402
-from cartpole_ros.rig import RigParams  # noqa: E402
-from cartpole_ros.simulate import simulate  # noqa: E402
+from cartpole_ros.core.design import design  # noqa: E402
+from cartpole_ros.core.gains import write_gains  # noqa: E402
+from cartpole_ros.core.rig import RigParams  # noqa: E402
+from cartpole_ros.core.simulate import simulate  # noqa: E402
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -37,7 +37,7 @@ def test_figure_content(tmp_path: Path) -> None:
     import numpy as np
     from matplotlib.collections import PolyCollection
 
-    from cartpole_ros.bag.plotting import bag_figure
+    from cartpole_ros.orchestration.bag.plotting import bag_figure
 
     d = design(RigParams())
     r = simulate(d, 8.0, lambda t: 0.2 if t >= 0.5 - 1e-9 else 0.0)  # settles within 8 s
@@ -91,7 +91,7 @@ def test_figure_content(tmp_path: Path) -> None:
 
 def test_no_clipping_without_a_transient(tmp_path: Path) -> None:
     """The same run without the transient: the error panel keeps matplotlib's own limits, no note."""
-    from cartpole_ros.bag.plotting import bag_figure
+    from cartpole_ros.orchestration.bag.plotting import bag_figure
 
     d = design(RigParams())
     r = simulate(d, 2.0, lambda t: 0.2 if t >= 0.5 - 1e-9 else 0.0, initial_state=(0.0, 0.0, 0.0, 0.0))

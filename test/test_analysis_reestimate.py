@@ -14,12 +14,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from test_analysis_support import T0_NS, BagBuilder, one_line_error, run_cli, run_main, simulated_bag  # noqa: E402
 
-from cartpole_ros.bag.reader import open_bag  # noqa: E402
-from cartpole_ros.bag.reestimate_bag import TOPIC_REESTIMATED, reestimate_bag  # noqa: E402
-from cartpole_ros.design import design  # noqa: E402
-from cartpole_ros.gains import write_gains  # noqa: E402
-from cartpole_ros.rig import RigParams  # noqa: E402
-from cartpole_ros.simulate import simulate  # noqa: E402
+from cartpole_ros.orchestration.bag.reader import open_bag  # noqa: E402
+from cartpole_ros.orchestration.bag.reestimate_bag import TOPIC_REESTIMATED, reestimate_bag  # noqa: E402
+from cartpole_ros.core.design import design  # noqa: E402
+from cartpole_ros.core.gains import write_gains  # noqa: E402
+from cartpole_ros.core.rig import RigParams  # noqa: E402
+from cartpole_ros.core.simulate import simulate  # noqa: E402
 
 DURATION = 2.0
 

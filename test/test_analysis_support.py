@@ -95,7 +95,7 @@ class BagBuilder:
 def simulated_bag(path: Path, design, result, *, log_delay_ns: int = 1_000_000, t0_ns: int = T0_NS,
                   storage: str = "mcap", topics: tuple[str, ...] | None = None,
                   reference: Iterable[tuple[float, float]] = ()) -> Path:
-    """A bag from :func:`cartpole_ros.simulate.simulate` output, stamps = t0 + k Ts (exact ns).
+    """A bag from :func:`cartpole_ros.core.simulate.simulate` output, stamps = t0 + k Ts (exact ns).
 
     ``reference``: (t s, value m) messages on /cartpole/reference, logged just before the sample at t.
     """
@@ -119,7 +119,7 @@ def simulated_bag(path: Path, design, result, *, log_delay_ns: int = 1_000_000, 
 
 def run_main(*args: str) -> tuple[int, str, str]:
     """``cartpole ARGS`` in-process: (exit status, stdout, stderr)."""
-    from cartpole_ros.cli import main
+    from cartpole_ros.cli.main import main
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -129,7 +129,7 @@ def run_main(*args: str) -> tuple[int, str, str]:
 
 def run_cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
     """``cartpole ARGS`` as a process (no ROS graph is started by these commands)."""
-    return subprocess.run([sys.executable, "-m", "cartpole_ros.cli", *args], cwd=REPO, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "cartpole_ros.cli.main", *args], cwd=REPO, capture_output=True,
                           text=True, timeout=timeout, start_new_session=True)
 
 

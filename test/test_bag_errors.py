@@ -15,10 +15,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from test_bag_support import cli, write_synthetic_bag  # noqa: E402
 
-from cartpole_ros.bag.reader import load_series, open_bag  # noqa: E402
-from cartpole_ros.cli import main  # noqa: E402
-from cartpole_ros.bag.recover import recover  # noqa: E402
-from cartpole_ros.errors import CartpoleError  # noqa: E402
+from cartpole_ros.orchestration.bag.reader import load_series, open_bag  # noqa: E402
+from cartpole_ros.cli.main import main  # noqa: E402
+from cartpole_ros.orchestration.bag.recover import recover  # noqa: E402
+from cartpole_ros.core.errors import CartpoleError  # noqa: E402
 
 
 def _check(returncode: int, stderr: str, expect: str) -> str:
@@ -259,7 +259,7 @@ def test_checkpoint_bounds_what_a_kill_loses(tmp_path: Path, storage: str) -> No
     """In-process kill: write, checkpoint, write more, copy the files as they are on disk."""
     from rosbags.typesys import Stores, get_typestore
 
-    from cartpole_ros.bag.writer import checkpoint, open_writer
+    from cartpole_ros.orchestration.bag.writer import checkpoint, open_writer
 
     store = get_typestore(Stores.ROS2_JAZZY)
     Float64 = store.types["std_msgs/msg/Float64"]
@@ -290,7 +290,7 @@ def test_recover_mcap_cut_inside_a_chunk(tmp_path: Path) -> None:
     """A cut through the last chunk drops that chunk whole, keeps the earlier ones."""
     from rosbags.typesys import Stores, get_typestore
 
-    from cartpole_ros.bag.writer import checkpoint, open_writer
+    from cartpole_ros.orchestration.bag.writer import checkpoint, open_writer
 
     store = get_typestore(Stores.ROS2_JAZZY)
     Float64 = store.types["std_msgs/msg/Float64"]
@@ -318,7 +318,7 @@ def _three_chunk_mcap(path: Path) -> tuple[bytes, list[tuple[int, int]]]:
     """An MCAP bag of 30 Float64 messages in three chunks of 10; its bytes and chunk spans."""
     from rosbags.typesys import Stores, get_typestore
 
-    from cartpole_ros.bag.writer import checkpoint, open_writer
+    from cartpole_ros.orchestration.bag.writer import checkpoint, open_writer
 
     store = get_typestore(Stores.ROS2_JAZZY)
     Float64 = store.types["std_msgs/msg/Float64"]
@@ -335,7 +335,7 @@ def _three_chunk_mcap(path: Path) -> tuple[bytes, list[tuple[int, int]]]:
 
 def test_mcap_scan_every_cut(tmp_path: Path) -> None:
     """Cut anywhere: the scan never raises, and yields exactly the messages of the chunks that are whole."""
-    from cartpole_ros.bag import mcap_scan
+    from cartpole_ros.orchestration.bag import mcap_scan
 
     data, spans = _three_chunk_mcap(tmp_path / "b")
     assert len(spans) == 3
@@ -360,7 +360,7 @@ def test_mcap_scan_damaged_chunk(tmp_path: Path) -> None:
 
     (rosbags writes chunks uncompressed and without a CRC, so damage inside a message
     payload cannot be seen by any reader; a header field can.)"""
-    from cartpole_ros.bag import mcap_scan
+    from cartpole_ros.orchestration.bag import mcap_scan
 
     data, spans = _three_chunk_mcap(tmp_path / "b")
     start, end = spans[1]

@@ -1,4 +1,4 @@
-"""cartpole_ros.bag.metrics against signals whose metrics are known analytically."""
+"""cartpole_ros.orchestration.bag.metrics against signals whose metrics are known analytically."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from cartpole_ros.bag import metrics
-from cartpole_ros.errors import CartpoleError
+from cartpole_ros.orchestration.bag import metrics
+from cartpole_ros.core.errors import CartpoleError
 
 TAU = 0.5
 

@@ -24,8 +24,8 @@ import pytest
 
 from rosgraph import PYTHON, REPO
 
-from cartpole_ros.bag.analysis import analyze_bag
-from cartpole_ros.bag.reader import load_series, open_bag
+from cartpole_ros.orchestration.bag.analysis import analyze_bag
+from cartpole_ros.orchestration.bag.reader import load_series, open_bag
 
 BAG = REPO / "bags" / "demo"
 LOOP = ("/cartpole/joint_states", "/cartpole/true_state", "/cartpole/state_estimate", "/cartpole/voltage_cmd")
@@ -185,7 +185,7 @@ def test_reference_bag_analyze_equals_the_independent_figures() -> None:
 
 
 def test_reference_bag_cli_analyze_json() -> None:
-    res = subprocess.run([PYTHON, "-m", "cartpole_ros.cli", "analyze", str(BAG), "--json"], cwd=REPO,
+    res = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "analyze", str(BAG), "--json"], cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 0 and res.stderr == "", res.stderr
     r = json.loads(res.stdout)

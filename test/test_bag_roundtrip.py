@@ -17,8 +17,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from test_bag_support import DOMAINS, Child, cli, joint_state, ros_node, wait_until  # noqa: E402
 
-from cartpole_ros.bag.reader import open_bag  # noqa: E402
-from cartpole_ros.launch.processes import STACK_DUMP_SIGNAL, catches  # noqa: E402
+from cartpole_ros.orchestration.bag.reader import open_bag  # noqa: E402
+from cartpole_ros.orchestration.launch.processes import STACK_DUMP_SIGNAL, catches  # noqa: E402
 
 N = 200
 JS = "/cartpole/joint_states"
@@ -224,7 +224,7 @@ def test_ready_when_matched(tmp_path: Path) -> None:
 
 
 def _mcap_flushed(path: Path) -> int:
-    from cartpole_ros.bag import mcap_scan
+    from cartpole_ros.orchestration.bag import mcap_scan
 
     report = mcap_scan.ScanReport()
     files = list(path.glob("*.mcap"))

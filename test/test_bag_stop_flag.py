@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parent.parent
 HAMMER = textwrap.dedent(
     """
     import os, random, signal, threading
-    from cartpole_ros.bag.common import StopFlag
+    from cartpole_ros.orchestration.bag.common import StopFlag
     for i in range(2000):
         with StopFlag() as stop:
             t = threading.Timer(random.uniform(0, 0.002), os.kill, (os.getpid(), signal.SIGINT))
@@ -45,7 +45,7 @@ def test_a_signal_during_wait_never_deadlocks_the_stop_flag():
 def test_wait_returns_on_set_and_times_out_otherwise():
     import time
 
-    from cartpole_ros.bag.common import SignalSafeEvent
+    from cartpole_ros.orchestration.bag.common import SignalSafeEvent
 
     ev = SignalSafeEvent()
     try:

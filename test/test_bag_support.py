@@ -48,7 +48,7 @@ def ros_env(domain_id: int) -> dict[str, str]:
 def cli(*args: str, env: dict[str, str] | None = None, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
     """Run ``cartpole ARGS`` to completion (for commands that start no graph)."""
     return subprocess.run(
-        [sys.executable, "-m", "cartpole_ros.cli", *args],
+        [sys.executable, "-m", "cartpole_ros.cli.main", *args],
         cwd=REPO,
         env=env if env is not None else ros_env(59),
         capture_output=True,
@@ -67,7 +67,7 @@ class Child:
         self._out = self.out_path.open("w")
         self._err = self.err_path.open("w")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "cartpole_ros.cli", *args],
+            [sys.executable, "-m", "cartpole_ros.cli.main", *args],
             cwd=REPO,
             env=ros_env(domain_id),
             stdout=self._out,

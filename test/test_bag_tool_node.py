@@ -12,7 +12,7 @@ import pytest
 
 from rosgraph import unique_domain_id
 
-from cartpole_ros.bag.common import tool_node
+from cartpole_ros.orchestration.bag.common import tool_node
 
 
 @pytest.fixture

@@ -8,7 +8,7 @@ import signal
 
 import pytest
 
-from cartpole_ros.bench.floor import FloorError, parse_cpu_list, run_floor
+from cartpole_ros.tools.bench.floor import FloorError, parse_cpu_list, run_floor
 
 DOMAIN_ID = 62  # this file's own ROS_DOMAIN_ID (bench range 60-69)
 

@@ -61,7 +61,7 @@ def _processes_on_domain(domain: int) -> list[str]:
 
 @pytest.mark.slow
 def test_bench_json_has_every_key_and_cleans_up():
-    cmd = [sys.executable, "-m", "cartpole_ros.cli", "bench", "--seconds", "3", "--rate", "200", "--json",
+    cmd = [sys.executable, "-m", "cartpole_ros.cli.main", "bench", "--seconds", "3", "--rate", "200", "--json",
            "--warmup", "0.5", "--lockstep-seconds", "2", "--domain-id", str(DOMAIN_ID)]
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(DOMAIN_ID))
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -108,7 +108,7 @@ def test_bench_json_has_every_key_and_cleans_up():
 
 def test_bench_refuses_bad_arguments():
     for bad in (["--rate", "0"], ["--seconds", "-1"], ["--runs", "0"], ["--cpu-affinity", "1-0"]):
-        proc = subprocess.run([sys.executable, "-m", "cartpole_ros.cli", "bench", *bad], cwd=REPO,
+        proc = subprocess.run([sys.executable, "-m", "cartpole_ros.cli.main", "bench", *bad], cwd=REPO,
                               capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2, (bad, proc.stdout, proc.stderr)
         assert proc.stderr.startswith("cartpole bench: error:"), proc.stderr

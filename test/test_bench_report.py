@@ -16,8 +16,8 @@ import time
 
 from rosgraph import REPO
 
-from cartpole_ros.bench import profile, report
-from cartpole_ros.bench.load import CpuLoad
+from cartpole_ros.tools.bench import profile, report
+from cartpole_ros.tools.bench.load import CpuLoad
 
 
 def _condition(missed500=0.05, p99=1.0, floor_p99=1.0, cpu=5.0, jitter=40.0, missed1k=0.4, p99_1k=0.4, theta=0.01,
@@ -101,7 +101,7 @@ def test_load_processes_burn_cpu_and_are_gone_after():
 def test_bench_refuses_bad_load_and_report_paths(tmp_path):
     for bad, what in ((["--load", "-1"], "--load"), (["--load", "65"], "--load"),
                       (["--report", str(tmp_path / "no" / "B.md")], "--report"), (["--report", str(tmp_path)], "--report")):
-        proc = subprocess.run([sys.executable, "-m", "cartpole_ros.cli", "bench", *bad], cwd=REPO,
+        proc = subprocess.run([sys.executable, "-m", "cartpole_ros.cli.main", "bench", *bad], cwd=REPO,
                               capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2, (bad, proc.stdout, proc.stderr)
         assert proc.stderr.startswith("cartpole bench: error:") and what in proc.stderr, proc.stderr
@@ -110,8 +110,8 @@ def test_bench_refuses_bad_load_and_report_paths(tmp_path):
 
 def test_a_failed_measurement_is_no_figure_and_said(monkeypatch, tmp_path):
     """One failed run (a graph that never closed its loop) must not cost the whole report."""
-    from cartpole_ros.bench import floor, graph, lockstep
-    from cartpole_ros.bench.graph import GraphError
+    from cartpole_ros.tools.bench import floor, graph, lockstep
+    from cartpole_ros.tools.bench.graph import GraphError
 
     def fails(*_a, **_k):
         raise GraphError("the loop never closed")

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import yaml
 
-from cartpole_ros.cli import build_parser
-from cartpole_ros.errors import CartpoleError
-from cartpole_ros.gains import load_gains
+from cartpole_ros.cli.main import build_parser
+from cartpole_ros.core.errors import CartpoleError
+from cartpole_ros.core.gains import load_gains
 from rosgraph import REPO
 
 
 def cartpole(*args):
-    return subprocess.run([sys.executable, "-m", "cartpole_ros.cli", *args], capture_output=True, text=True, cwd=REPO)
+    return subprocess.run([sys.executable, "-m", "cartpole_ros.cli.main", *args], capture_output=True, text=True, cwd=REPO)
 
 
 # How close a design made here must be to the committed file (docs/design.md, "Gains made on
@@ -157,8 +157,8 @@ def test_cli_defaults_are_the_documented_ones():
     the documented values spelled out, and as the design module's own defaults (the CLI keeps a
     copy of them so that building the parser does not import python-control).
     """
-    from cartpole_ros import design as core
-    from cartpole_ros.rig import default_rig_path, load_rig
+    from cartpole_ros.core import design as core
+    from cartpole_ros.core.rig import default_rig_path, load_rig
 
     plain = cartpole("design", "--json")
     spelled = cartpole("design", "--json", "--q", "15,1,0,0", "--r", "1", "--observer-poles=-40,-41,-42,-43",

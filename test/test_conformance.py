@@ -17,14 +17,14 @@ import sys
 import pytest
 from rosgraph import BIN, PYTHON, REPO, processes, ros_env, start, unique_domain_id, wait_until
 
-from cartpole_ros.conformance import CHECKS
+from cartpole_ros.tools.conformance.checks import CHECKS
 
 HANGING = "0.0,3.141592653589793,0.0,0.0"  # the pendulum hanging: the sign pulse moves only the cart
 
 
 def _emulator(procs, env, tmp_path):
     link = str(tmp_path / "rig")
-    em = start([PYTHON, "-m", "cartpole_ros.commands.device_emulator", "--link", link, "--initial-state", HANGING],
+    em = start([PYTHON, "-m", "cartpole_ros.cli.commands.device_emulator", "--link", link, "--initial-state", HANGING],
                env)
     procs.append(em)
     wait_until(lambda: (tmp_path / "rig").exists(), 60, what="the device emulator's pty link")
@@ -32,7 +32,7 @@ def _emulator(procs, env, tmp_path):
 
 
 def _plant(backend):
-    return [PYTHON, "-m", "cartpole_ros.nodes.plant_node", "--ros-args", "-p", f"rig_backend:={backend}",
+    return [PYTHON, "-m", "cartpole_ros.ros.nodes.plant_node", "--ros-args", "-p", f"rig_backend:={backend}",
             "-p", f"initial_state:=[{HANGING}]"]
 
 

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from cartpole_ros import conformance as C
-from cartpole_ros.rig import RigParams
+from cartpole_ros.tools.conformance import checks as C
+from cartpole_ros.core.rig import RigParams
 
 RIG = RigParams()
 P = 2_000_000  # 500 Hz

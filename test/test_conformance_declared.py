@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cartpole_ros import conformance as C
-from cartpole_ros.rig import RigParams
+from cartpole_ros.tools.conformance import checks as C
+from cartpole_ros.core.rig import RigParams
 
 RIG = RigParams()
 

@@ -3,7 +3,7 @@
 import numpy as np
 import yaml
 
-from cartpole_ros.controller import delayed_loop_radius
+from cartpole_ros.core.controller import delayed_loop_radius
 from rosgraph import REPO
 
 DOC = yaml.safe_load((REPO / "config" / "gains.yaml").read_text())

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from cartpole_ros.design import design, discretise
-from cartpole_ros.errors import CartpoleError
-from cartpole_ros.rig import RigParams
+from cartpole_ros.core.design import design, discretise
+from cartpole_ros.core.errors import CartpoleError
+from cartpole_ros.core.rig import RigParams
 
 
 def table1_model():
-    """A, B straight from Section 2.3 and Table 1, written out independently of cartpole_ros.model."""
+    """A, B straight from Section 2.3 and Table 1, written out independently of cartpole_ros.core.model."""
     M, m, l, Kt, Ra, r1, Kb, g = 1.04, 0.19, 0.4, 0.01, 1.0, 0.1, 0.407, 9.81
     Kr = Kt / Ra
     c1, c2 = Kr * Kb / r1**2, Kr / r1
@@ -115,7 +115,7 @@ def test_bad_design_inputs(kwargs, words):
 @pytest.mark.parametrize("q1", [1, 5, 15])
 def test_cli_json_agrees_with_independent_computation(q1):
     out = subprocess.run(
-        [sys.executable, "-m", "cartpole_ros.cli", "design", "--q", f"{q1},1,0,0", "--r", "1", "--json"],
+        [sys.executable, "-m", "cartpole_ros.cli.main", "design", "--q", f"{q1},1,0,0", "--r", "1", "--json"],
         capture_output=True, text=True, check=True,
     ).stdout
     j = json.loads(out)

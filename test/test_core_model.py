@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from cartpole_ros.model import dynamics, linearise, rk4_step
-from cartpole_ros.plant import PlantSimulator, quantise
-from cartpole_ros.rig import RigParams
+from cartpole_ros.core.model import dynamics, linearise, rk4_step
+from cartpole_ros.core.plant import PlantSimulator, quantise
+from cartpole_ros.core.rig import RigParams
 
 
 def numerical_jacobian(p, eps=1e-6):

@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from cartpole_ros.design import design
-from cartpole_ros.offline import reestimate
-from cartpole_ros.rig import RigParams
-from cartpole_ros.simulate import simulate
+from cartpole_ros.core.design import design
+from cartpole_ros.core.offline import reestimate
+from cartpole_ros.core.rig import RigParams
+from cartpole_ros.core.simulate import simulate
 
 
 def predictor_observer(Ad, Bd, C, Lp, y, u, x0=None) -> np.ndarray:

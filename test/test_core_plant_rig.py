@@ -7,12 +7,12 @@ import gc
 
 import pytest
 
-from cartpole_ros import dds_transport
-from cartpole_ros.nodes import realtime
-from cartpole_ros.plant import PlantSimulator
-from cartpole_ros.rig import default_rig_path, load_rig
-from cartpole_ros.rig_backends import BackendError, make_rig, parse_spec
-from cartpole_ros.sim_rig import SimulatedRig
+from cartpole_ros.ros import dds_transport
+from cartpole_ros.ros.nodes import realtime
+from cartpole_ros.core.plant import PlantSimulator
+from cartpole_ros.core.rig import default_rig_path, load_rig
+from cartpole_ros.hardware.backends import BackendError, make_rig, parse_spec
+from cartpole_ros.core.sim_rig import SimulatedRig
 
 LOCAL = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 
@@ -47,7 +47,7 @@ def test_bad_switch_is_one_clear_error():
 def test_shipped_profile_is_udp_on_loopback_without_builtin_transports():
     import xml.etree.ElementTree as ET
 
-    from cartpole_ros.paths import config_path
+    from cartpole_ros.core.paths import config_path
 
     ns = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
     root = ET.parse(config_path(dds_transport.PROFILE_FILE)).getroot()

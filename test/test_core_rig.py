@@ -7,8 +7,8 @@ import sys
 import pytest
 import yaml
 
-from cartpole_ros.errors import CartpoleError
-from cartpole_ros.rig import FIELDS, RigParams, load_rig
+from cartpole_ros.core.errors import CartpoleError
+from cartpole_ros.core.rig import FIELDS, RigParams, load_rig
 from rosgraph import REPO
 
 RIG = REPO / "config" / "rigs" / "paper_table1.yaml"
@@ -93,7 +93,7 @@ def test_cli_exits_2_without_traceback(tmp_path):
     data = _good() | {"l": -0.4}
     path = _write(tmp_path, data)
     proc = subprocess.run(
-        [sys.executable, "-m", "cartpole_ros.cli", "design", "--rig", str(path)], capture_output=True, text=True
+        [sys.executable, "-m", "cartpole_ros.cli.main", "design", "--rig", str(path)], capture_output=True, text=True
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr

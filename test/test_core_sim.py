@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from cartpole_ros.controller import StateFeedbackController
-from cartpole_ros.design import design
-from cartpole_ros.observer import DiscreteObserver
-from cartpole_ros.rig import RigParams
-from cartpole_ros.simulate import simulate
+from cartpole_ros.core.controller import StateFeedbackController
+from cartpole_ros.core.design import design
+from cartpole_ros.core.observer import DiscreteObserver
+from cartpole_ros.core.rig import RigParams
+from cartpole_ros.core.simulate import simulate
 
 
 @pytest.mark.parametrize("q1", [1.0, 5.0, 15.0])

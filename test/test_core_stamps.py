@@ -1,12 +1,12 @@
-"""cartpole_ros.stamps: the shared stamp / plausibility checks (plain Python, microseconds)."""
+"""cartpole_ros.core.stamps: the shared stamp / plausibility checks (plain Python, microseconds)."""
 
 import math
 
 import pytest
 
-from cartpole_ros import stamps
-from cartpole_ros.rig import RigParams
-from cartpole_ros.stamps import CommandGate, JumpBound, JumpCheck, Refusals, StampGate
+from cartpole_ros.core import stamps
+from cartpole_ros.core.rig import RigParams
+from cartpole_ros.core.stamps import CommandGate, JumpBound, JumpCheck, Refusals, StampGate
 
 MS = 1_000_000
 PERIOD = 2 * MS  # 500 Hz
@@ -76,7 +76,7 @@ def test_table1_bound_per_period():
 def test_free_fall_stays_inside_the_bound():
     # The pendulum falling from upright with the cart driven at full voltage: simulate it
     # with the model and check no sample-to-sample change comes near the bound.
-    from cartpole_ros.model import rk4_step
+    from cartpole_ros.core.model import rk4_step
 
     rig = RigParams()
     dx, dth = JumpBound.from_rig(rig, safety=1.0).limits(0.002)

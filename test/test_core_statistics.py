@@ -1,4 +1,4 @@
-"""cartpole_ros.statistics against numpy and against counts made in the test (no ROS)."""
+"""cartpole_ros.core.statistics against numpy and against counts made in the test (no ROS)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import random
 import numpy as np
 import pytest
 
-from cartpole_ros.statistics import Stat, percentile
+from cartpole_ros.core.statistics import Stat, percentile
 
 
 def test_percentile_is_the_linear_definition():

@@ -56,7 +56,7 @@ def _series(bag: Path, topic: str):
 def test_real_time_graph_at_1khz_holds_the_pendulum(tmp_path):
     bag = tmp_path / "bag"
     env = ros_env(unique_domain_id(), XDG_CACHE_HOME=str(tmp_path / "cache"))
-    proc = start([sys.executable, "-m", "cartpole_ros.cli", "launch", "--rate", "1000", "--duration", str(DURATION_S),
+    proc = start([sys.executable, "-m", "cartpole_ros.cli.main", "launch", "--rate", "1000", "--duration", str(DURATION_S),
                   "--reference-step", f"{STEP_M:g}@{STEP_AT_S:g}", "--record", str(bag)], env)
     lines, plant, prios, cpus = [], None, None, None
     try:

@@ -1,5 +1,5 @@
 """Helpers for the graph tests (test_graph_*.py): the real three-process graph
-started by :class:`cartpole_ros.launcher.Launcher`, watched by
+started by :class:`cartpole_ros.orchestration.launch.Launcher`, watched by
 test/external_check.py (an independent rclpy process) which saves what it saw.
 
 Nothing here is a test; the module is named test_graph_* only to sit with them.
@@ -21,7 +21,7 @@ import numpy as np
 
 from rosgraph import REPO, ros_env, unique_domain_id
 
-from cartpole_ros.launcher import Launcher
+from cartpole_ros.orchestration.launch import Launcher
 
 CHECK = REPO / "test" / "external_check.py"
 STEP = 0.5  # m

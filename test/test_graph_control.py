@@ -30,10 +30,10 @@ pytestmark = pytest.mark.slow
 from rosgraph import shipped_design
 from test_graph_common import STEP, STEP_AT, effective_step_time, run_graph
 
-from cartpole_ros.gains import load_gains
-from cartpole_ros.launcher import default_params_path
-from cartpole_ros.rig import default_rig_path, load_rig
-from cartpole_ros.simulate import simulate, step_reference
+from cartpole_ros.core.gains import load_gains
+from cartpole_ros.orchestration.launch import default_params_path
+from cartpole_ros.core.rig import default_rig_path, load_rig
+from cartpole_ros.core.simulate import simulate, step_reference
 
 DURATION = 15.0  # s of simulated time (the step settles in ~10 s)
 FINE_COUNTS = 2**20

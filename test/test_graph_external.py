@@ -32,7 +32,7 @@ import pytest
 from rosgraph import REPO, ros_env, shipped_design, unique_domain_id
 from test_graph_common import CHECK, STEP, STEP_AT
 
-from cartpole_ros.simulate import simulate, step_reference
+from cartpole_ros.core.simulate import simulate, step_reference
 
 pytestmark = pytest.mark.slow
 
@@ -74,7 +74,7 @@ def test_external_client_sees_the_contract(tmp_path):
             assert time.monotonic() < deadline, "external_check did not start"
             time.sleep(0.05)
         t = time.monotonic()
-        launch = subprocess.Popen([sys.executable, "-m", "cartpole_ros.cli", "launch", "--duration", str(DURATION)],
+        launch = subprocess.Popen([sys.executable, "-m", "cartpole_ros.cli.main", "launch", "--duration", str(DURATION)],
                                   env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                   start_new_session=True)
         launch_out, _ = launch.communicate(timeout=DURATION + 60)

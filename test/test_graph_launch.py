@@ -21,11 +21,11 @@ import pytest
 from rosgraph import REPO, ros_env, unique_domain_id, wait_until
 from test_graph_common import pids_gone
 
-from cartpole_ros.launcher import Launcher
+from cartpole_ros.orchestration.launch import Launcher
 
 pytestmark = pytest.mark.slow
 
-CLI = [sys.executable, "-m", "cartpole_ros.cli", "launch"]
+CLI = [sys.executable, "-m", "cartpole_ros.cli.main", "launch"]
 PREFIXES = ("[plant_node] ", "[observer_node] ", "[controller_node] ", "[launch] ")
 STARTED = re.compile(r"^\[launch\] started (\w+) \(pid (\d+)\)")
 LOOP_CLOSED = "first valid command: state released"
@@ -174,10 +174,10 @@ def test_nodes_subset_with_plant_elsewhere():
     """`--nodes observer,controller` with the plant started on its own (as on the rig's computer)."""
     from rosgraph import start, stop
 
-    from cartpole_ros.launcher import default_params_path
+    from cartpole_ros.orchestration.launch import default_params_path
 
     env = ros_env(unique_domain_id())
-    plant = start([sys.executable, "-m", "cartpole_ros.nodes.plant_node", "--ros-args", "--params-file",
+    plant = start([sys.executable, "-m", "cartpole_ros.ros.nodes.plant_node", "--ros-args", "--params-file",
                    str(default_params_path())], env)
     plant_out = Lines(plant)
     try:

@@ -25,7 +25,7 @@ import yaml
 from rosgraph import REPO, wait_until
 from test_nodes_support import PARAMS, graph, probe
 
-from cartpole_ros import topics
+from cartpole_ros.ros import topics
 
 PYTHON = sys.executable
 INJECT = str(REPO / "test" / "inject.py")
@@ -223,7 +223,7 @@ def _fall(p, t_after: int):
 
 
 def _call(g, *args) -> str:
-    out = subprocess.run([PYTHON, "-m", "cartpole_ros.cli", "reset", *args], env=g.env, cwd=REPO,
+    out = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "reset", *args], env=g.env, cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
     return out.stdout
@@ -290,7 +290,7 @@ def test_recovery_from_fallen_pendulum_any_timing(tmp_path):
 
 def test_reset_cli_errors_name_the_service(tmp_path):
     with graph(tmp_path) as g:
-        out = subprocess.run([PYTHON, "-m", "cartpole_ros.cli", "reset", "--timeout", "1", "--namespace", "nosuch"],
+        out = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "reset", "--timeout", "1", "--namespace", "nosuch"],
                              env=g.env, cwd=REPO, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == [
@@ -344,7 +344,7 @@ def test_second_publisher_is_an_error_naming_both(tmp_path):
 
 
 def test_graph_check_finds_a_running_rig(tmp_path):
-    from cartpole_ros import graph_check
+    from cartpole_ros.ros import graph_check
 
     with graph(tmp_path) as g, probe(g.domain) as p:
         d = g.domain
@@ -480,7 +480,7 @@ def test_reset_cli_bad_domain_one_line_exit_2(domain):
 
     env = ros_env(0)
     env["ROS_DOMAIN_ID"] = domain
-    out = subprocess.run([PYTHON, "-m", "cartpole_ros.cli", "reset", "--timeout", "1"], env=env, cwd=REPO,
+    out = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "reset", "--timeout", "1"], env=env, cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == [

@@ -32,7 +32,7 @@ from rosgraph import REPO, processes, ros_env, start, unique_domain_id, wait_unt
 
 pytestmark = pytest.mark.slow
 
-CLI = [sys.executable, "-m", "cartpole_ros.cli", "launch"]
+CLI = [sys.executable, "-m", "cartpole_ros.cli.main", "launch"]
 RELEASED = "state released, plant time starts"
 HELD_UP_RAD = 0.1  # max |theta| of a pendulum that was kept up (the unloaded demo stays below 0.05)
 
@@ -102,7 +102,7 @@ class Run:
 
 def churn(seconds: float):
     def beside(env):
-        out = subprocess.run([sys.executable, "-m", "cartpole_ros.bench.churn", "run", "--seconds", str(seconds),
+        out = subprocess.run([sys.executable, "-m", "cartpole_ros.tools.bench.churn", "run", "--seconds", str(seconds),
                               "--every", "0.5"], env=env, cwd=REPO, capture_output=True, text=True,
                              timeout=seconds + 60)
         return json.loads(out.stdout.strip().splitlines()[-1])
@@ -221,7 +221,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
-from cartpole_ros import topics
+from cartpole_ros.ros import topics
 rclpy.init(); n = rclpy.create_node("intruder")
 pub = n.create_publisher(type(topics.make_voltage_cmd()), topics.VOLTAGE_CMD, topics.qos_profile())
 seen, sample_stamps, lock = [], set(), threading.Lock()

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 from cartpole_ros.hardware.example_backend import ExampleRig
-from cartpole_ros.rig import RigParams
-from cartpole_ros.rig_interface import Rig, RigLimits
+from cartpole_ros.core.rig import RigParams
+from cartpole_ros.core.rig_interface import Rig, RigLimits
 
 RIG = RigParams()
 LIMITS = RigLimits(RIG.voltage_limit, RIG.rail_half_length, RIG.x_resolution, RIG.theta_resolution, 500.0)

@@ -17,8 +17,8 @@ import numpy as np
 from rosbags.highlevel import AnyReader
 from rosgraph import BIN, PYTHON, processes, ros_env, shipped_design, start, unique_domain_id, wait_until
 
-from cartpole_ros.rig import RigParams
-from cartpole_ros.simulate import simulate, step_reference
+from cartpole_ros.core.rig import RigParams
+from cartpole_ros.core.simulate import simulate, step_reference
 
 STEP_AT = 2.0
 
@@ -53,7 +53,7 @@ def run(tmp_path, *emulator_args, duration=12.0, during=None):
     link, bag, state = tmp_path / "rig", tmp_path / "bag", tmp_path / "device.json"
     with processes() as procs:
         em_log, launch_log = open(tmp_path / "emulator.log", "w"), open(tmp_path / "launch.log", "w")
-        em = start([PYTHON, "-m", "cartpole_ros.commands.device_emulator", "--link", str(link),
+        em = start([PYTHON, "-m", "cartpole_ros.cli.commands.device_emulator", "--link", str(link),
                     "--state-file", str(state), *emulator_args], env, stdout=em_log)
         procs.append(em)
         wait_until(link.exists, 30, what="the emulator's pty")
@@ -192,7 +192,7 @@ def test_dropped_line_recovery(tmp_path):
 
 def test_absent_port_is_one_line_exit_2(tmp_path):
     env = ros_env(unique_domain_id())
-    p = start([PYTHON, "-m", "cartpole_ros.nodes.plant_node", "--ros-args", "-p",
+    p = start([PYTHON, "-m", "cartpole_ros.ros.nodes.plant_node", "--ros-args", "-p",
                f"rig_backend:=serial:{tmp_path / 'no-such-tty'}"], env)
     out, _ = p.communicate(timeout=120)
     assert p.returncode == 2, out

@@ -16,8 +16,8 @@ from rosgraph import PYTHON, start, stop, wait_until
 
 from cartpole_ros.hardware.emulator import DeviceFirmware, EmulatorError, Fault, parse_fault
 from cartpole_ros.hardware.serial_rig import SerialRig, parse_serial_spec
-from cartpole_ros.rig import RigParams
-from cartpole_ros.rig_interface import RigError, RigLimits
+from cartpole_ros.core.rig import RigParams
+from cartpole_ros.core.rig_interface import RigError, RigLimits
 
 RIG = RigParams()
 LIMITS = RigLimits(RIG.voltage_limit, RIG.rail_half_length, RIG.x_resolution, RIG.theta_resolution, 500.0)
@@ -127,7 +127,7 @@ class Emulated:
             args += ["--fault", f"stall@{f.at_s}:{f.duration_s * 1e3:g}" if f.kind == "stall" else
                      f"{f.kind}@{f.at_s}:{f.duration_s}"]
         self.log = open(tmp_path / f"emulator{n}.log", "w")
-        self.proc = start([PYTHON, "-m", "cartpole_ros.commands.device_emulator", *args], os.environ.copy(),
+        self.proc = start([PYTHON, "-m", "cartpole_ros.cli.commands.device_emulator", *args], os.environ.copy(),
                           stdout=self.log)
         wait_until(lambda: os.path.exists(self.link) and self.state_file.exists(), 30, what="the emulator's pty")
 

@@ -1,4 +1,4 @@
-"""cartpole_ros.internals: the private rclpy/rosbags names still exist and still do what we use them for.
+"""cartpole_ros.ros.internals: the private rclpy/rosbags names still exist and still do what we use them for.
 
 Fails loudly after an upgrade of rclpy or rosbags: first the version check (against
 requirements.txt, read here), then a probe of each private name on a real object.
@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from rosgraph import unique_domain_id  # noqa: E402
 
-from cartpole_ros import internals  # noqa: E402
+from cartpole_ros.ros import internals  # noqa: E402
 
 REQUIREMENTS = Path(__file__).resolve().parent.parent / "requirements.txt"
 
@@ -29,7 +29,7 @@ def test_pins_match_requirements_and_the_installed_versions() -> None:
         assert pins.get(dist) == version, f"requirements.txt pins {dist}=={pins.get(dist)}, internals {version}"
     problems = internals.check_versions()
     assert problems == [], (
-        "an upgraded library: re-check every private name in cartpole_ros/internals.py, then update PINNED\n"
+        "an upgraded library: re-check every private name in cartpole_ros/ros/internals.py, then update PINNED\n"
         + "\n".join(problems)
     )
 
@@ -51,7 +51,7 @@ def test_missing_names_raise_one_clear_error() -> None:
     ):
         with pytest.raises(internals.InternalsError, match=name) as err:
             call()
-        assert "see cartpole_ros/internals.py" in str(err.value) and "\n" not in str(err.value)
+        assert "see cartpole_ros/ros/internals.py" in str(err.value) and "\n" not in str(err.value)
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
@@ -62,7 +62,7 @@ def test_flush_storage_puts_messages_in_the_file_while_open(tmp_path: Path, stor
 
     from rosbags.typesys import Stores, get_typestore
 
-    from cartpole_ros.bag.writer import open_writer
+    from cartpole_ros.orchestration.bag.writer import open_writer
 
     store = get_typestore(Stores.ROS2_JAZZY)
     Float64 = store.types["std_msgs/msg/Float64"]

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from cartpole_ros.errors import CartpoleError
-from cartpole_ros.launcher import (
+from cartpole_ros.core.errors import CartpoleError
+from cartpole_ros.orchestration.launch import (
     Launcher,
     ReferenceStep,
     check_params_file,
@@ -190,7 +190,7 @@ def test_sigint_to_launcher_is_forwarded_exit_0(standin, tmp_path):
     script = tmp_path / "run_launcher.py"
     script.write_text(textwrap.dedent(f"""
         import sys
-        from cartpole_ros.launcher import Launcher
+        from cartpole_ros.orchestration.launch import Launcher
         cmds = {{n: {standin('X')!r}[:-2] + [n, "ok"] for n in ("plant", "observer", "controller")}}
         sys.exit(Launcher(commands=cmds, grace=2.0).run())
     """))
@@ -333,11 +333,11 @@ def test_node_command_line(tmp_path):
     launcher = Launcher(lockstep=True, duration=5, node_params={"plant": {"initial_state": [0.0, 0.05, 0.0, 0.0], "noise_seed": 3}})
     params = str(default_params_path().resolve())
     plant = launcher.node_argv("plant")
-    assert plant[:6] == [sys.executable, "-m", "cartpole_ros.nodes.plant_node", "--ros-args", "--params-file", params]
+    assert plant[:6] == [sys.executable, "-m", "cartpole_ros.ros.nodes.plant_node", "--ros-args", "--params-file", params]
     assert plant[6:] == ["-p", "lockstep:=true", "-p", "duration_s:=5.0",
                          "-p", "initial_state:=[0.0,0.05,0.0,0.0]", "-p", "noise_seed:=3"]
     ctl = launcher.node_argv("controller")
-    assert ctl[2] == "cartpole_ros.nodes.controller_node"
+    assert ctl[2] == "cartpole_ros.ros.nodes.controller_node"
     assert ctl[6:] == ["-p", "lockstep:=true"]
     assert Launcher().node_argv("observer")[6:] == []
 
@@ -386,7 +386,7 @@ def test_bad_params_refused_before_anything_starts(tmp_path):
 def test_cli_bad_params_one_line_exit_2(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("- just\n- a list\n")
-    proc = subprocess.run([sys.executable, "-m", "cartpole_ros.cli", "launch", "--params", str(bad), "--duration", "1"],
+    proc = subprocess.run([sys.executable, "-m", "cartpole_ros.cli.main", "launch", "--params", str(bad), "--duration", "1"],
                           capture_output=True, text=True, cwd=REPO, timeout=60)
     assert proc.returncode == 2
     assert proc.stdout == ""
@@ -399,7 +399,7 @@ def test_cli_bad_params_one_line_exit_2(tmp_path):
 def test_console_that_does_not_read_never_blocks_and_counts(tmp_path):
     """A pipe nobody reads as the console: putting lines never blocks, the overflow is counted,
     the log file has every line."""
-    from cartpole_ros.launch.output import Console, RunLogs
+    from cartpole_ros.orchestration.launch.output import Console, RunLogs
 
     r, w = os.pipe()
     stream = os.fdopen(w, "w")
@@ -423,7 +423,7 @@ def test_console_that_does_not_read_never_blocks_and_counts(tmp_path):
 
 
 def test_console_says_how_many_lines_it_lost_when_it_moves_again(tmp_path):
-    from cartpole_ros.launch.output import Console
+    from cartpole_ros.orchestration.launch.output import Console
 
     r, w = os.pipe()
     stream = os.fdopen(w, "w")
@@ -445,7 +445,7 @@ def test_console_says_how_many_lines_it_lost_when_it_moves_again(tmp_path):
 
 
 def test_repeated_warnings_are_counted_per_interval():
-    from cartpole_ros.nodes.common import RepeatedWarnings
+    from cartpole_ros.ros.nodes.common import RepeatedWarnings
 
     warnings = RepeatedWarnings(max_interval_s=30.0)
     said = [(i / 1000, line) for i in range(60_000) if (line := warnings.note("gap", "1 missing", i / 1000, 1.0))]
@@ -460,7 +460,7 @@ def test_repeated_warnings_are_counted_per_interval():
 
 
 def test_plant_namespace_and_respawn_options(tmp_path):
-    from cartpole_ros.launch.options import LaunchError, parse_namespace, parse_plant, parse_respawn
+    from cartpole_ros.orchestration.launch.options import LaunchError, parse_namespace, parse_plant, parse_respawn
 
     launcher = Launcher(plant="serial:/dev/ttyACM0,115200", namespace="rig2", respawn="observer,controller")
     plant = launcher.node_argv("plant")
@@ -490,8 +490,8 @@ def test_second_graph_check_asks_the_launched_nodes_topics_on_the_launch_domain(
     """The check for a rig graph already running: only the topics the nodes started here publish
     (`--nodes observer,controller` beside the rig computer's plant is fine), on the domain of the
     launch's env (not this process's), and the refusal line names that domain."""
-    from cartpole_ros import graph_check
-    from cartpole_ros.launch.options import LaunchError
+    from cartpole_ros.ros import graph_check
+    from cartpole_ros.orchestration.launch.options import LaunchError
 
     asked = []
 
@@ -519,7 +519,7 @@ def test_second_graph_check_asks_the_launched_nodes_topics_on_the_launch_domain(
 
 def test_recorder_is_not_essential(standin):
     """A non-essential process dies: one line, the loop keeps running to --duration, exit 1."""
-    from cartpole_ros.launch import ExtraProcess
+    from cartpole_ros.orchestration.launch import ExtraProcess
 
     out = io.StringIO()
     launcher = Launcher(nodes=["plant"], commands={"plant": standin("plant")}, duration=1.5, output=out, grace=1.0,
@@ -538,7 +538,7 @@ def test_children_die_with_the_launcher(standin, tmp_path):
     script = tmp_path / "run_launcher.py"
     script.write_text(textwrap.dedent(f"""
         import sys
-        from cartpole_ros.launcher import Launcher
+        from cartpole_ros.orchestration.launch import Launcher
         cmds = {{n: {standin('X')!r}[:-2] + [n, "ok"] for n in ("plant", "observer", "controller")}}
         sys.exit(Launcher(commands=cmds, grace=2.0, log_dir=False).run())
     """))
@@ -571,9 +571,9 @@ def test_recover_in_place_when_there_is_no_room_for_a_copy(tmp_path, monkeypatch
     not fit: readable with rosbags afterwards, nothing else left in the directory."""
     from rosbags.rosbag2 import Reader
 
-    from cartpole_ros.bag import recover as recover_mod
-    from cartpole_ros.bag.format import jazzy_typestore
-    from cartpole_ros.bag.writer import checkpoint, open_writer
+    from cartpole_ros.orchestration.bag import recover as recover_mod
+    from cartpole_ros.orchestration.bag.format import jazzy_typestore
+    from cartpole_ros.orchestration.bag.writer import checkpoint, open_writer
 
     store = jazzy_typestore()
     bag = tmp_path / "bag"
@@ -611,7 +611,7 @@ def test_recover_in_place_when_there_is_no_room_for_a_copy(tmp_path, monkeypatch
 def test_standby_takes_over_at_fifo_1_when_its_node_will_be_real_time(tmp_path):
     """A standby told to go makes its node at SCHED_FIFO 1 (every thread, checked from /proc by the
     kernel's own answer), only when the node will be real time at rt_priority > 1 anyway."""
-    from cartpole_ros.launch.processes import raise_to_fifo
+    from cartpole_ros.orchestration.launch.processes import raise_to_fifo
 
     child = subprocess.Popen([sys.executable, "-c", "import threading, time\n"
                               "threading.Thread(target=time.sleep, args=(30,), daemon=True).start()\n"
@@ -672,7 +672,7 @@ def test_lockstep_stops_only_once_the_last_sample_is_answered(standin, monkeypat
     """Lockstep: /clock at t = duration is not the end: the launcher stops the nodes when the loop
     has answered that last sample (the Monte-Carlo graph path needs an estimate and a command for
     every sample), and after LAST_ANSWER_WAIT_S at most (one line says so)."""
-    from cartpole_ros.launch import client, supervisor
+    from cartpole_ros.orchestration.launch import client, supervisor
 
     fake = _LockstepClient(answer_after_s)
     monkeypatch.setattr(client, "GraphClient", lambda *a, **k: fake)
@@ -699,7 +699,7 @@ def test_graph_client_knows_when_the_last_sample_is_answered():
     stamped 2.5 s, not by the one of 2.498 s."""
     from sensor_msgs.msg import JointState
 
-    from cartpole_ros.launch.client import GraphClient
+    from cartpole_ros.orchestration.launch.client import GraphClient
 
     c = GraphClient({}, lockstep=True)
     assert not c.last_sample_answered()

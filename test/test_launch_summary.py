@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cartpole_ros.launch.summary import format_summary, summarize
+from cartpole_ros.orchestration.launch.summary import format_summary, summarize
 
 
 def _series(seed: int = 1):

@@ -1,4 +1,4 @@
-"""cartpole_ros.montecarlo without Dask or ROS: specs, cases, metrics, the delayed loop, drivers.
+"""cartpole_ros.tools.montecarlo without Dask or ROS: specs, cases, metrics, the delayed loop, drivers.
 
 Checked against independent computations: a hand-written loop over the core classes
 (PlantSimulator, DiscreteObserver, StateFeedbackController) for simulate()'s
@@ -15,16 +15,16 @@ import subprocess
 import numpy as np
 import pytest
 
-from cartpole_ros.controller import StateFeedbackController
-from cartpole_ros.design import design
-from cartpole_ros.montecarlo import cases as mc_cases
-from cartpole_ros.montecarlo import evaluate, report, spec
-from cartpole_ros.montecarlo.designs import from_gains_file
-from cartpole_ros.observer import DiscreteObserver
-from cartpole_ros.paths import config_path
-from cartpole_ros.plant import PlantSimulator
-from cartpole_ros.rig import RigParams
-from cartpole_ros.simulate import simulate
+from cartpole_ros.core.controller import StateFeedbackController
+from cartpole_ros.core.design import design
+from cartpole_ros.tools.montecarlo import cases as mc_cases
+from cartpole_ros.tools.montecarlo import evaluate, report, spec
+from cartpole_ros.tools.montecarlo.designs import from_gains_file
+from cartpole_ros.core.observer import DiscreteObserver
+from cartpole_ros.core.paths import config_path
+from cartpole_ros.core.plant import PlantSimulator
+from cartpole_ros.core.rig import RigParams
+from cartpole_ros.core.simulate import simulate
 
 from rosgraph import PYTHON, REPO
 
@@ -94,7 +94,7 @@ def test_normal_reaching_impossible_values_is_refused():
     (["--graph", "-1"], ["--graph"]),
 ])
 def test_cli_errors_are_one_line_exit_2(argv, words, tmp_path):
-    res = subprocess.run([PYTHON, "-m", "cartpole_ros.cli", "montecarlo", "-o", str(tmp_path / "o"), *argv],
+    res = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "montecarlo", "-o", str(tmp_path / "o"), *argv],
                          cwd=REPO, capture_output=True, text=True, timeout=120)
     assert res.returncode == 2, res.stdout + res.stderr
     lines = res.stderr.strip().splitlines()
@@ -104,7 +104,7 @@ def test_cli_errors_are_one_line_exit_2(argv, words, tmp_path):
 
 def test_sweep_grid_errors_exit_2(tmp_path):
     for grid, word in (("q9=1,2", "unknown key 'q9'"), ("M=1:2", "cannot read"), ("r=0,1", "'r'")):
-        res = subprocess.run([PYTHON, "-m", "cartpole_ros.cli", "sweep", "--grid", grid, "-o", str(tmp_path / "o")],
+        res = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "sweep", "--grid", grid, "-o", str(tmp_path / "o")],
                              cwd=REPO, capture_output=True, text=True, timeout=120)
         assert res.returncode == 2 and word in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
 
@@ -226,7 +226,7 @@ def test_fast_path_row_for_a_held_and_a_failed_case():
 
 
 def test_gains_file_design_is_the_files_gains():
-    from cartpole_ros.gains import load_gains
+    from cartpole_ros.core.gains import load_gains
 
     src = from_gains_file(config_path("gains.yaml"))
     g = load_gains(config_path("gains.yaml"))

@@ -15,13 +15,13 @@ from pathlib import Path
 
 import pytest
 
-from cartpole_ros.montecarlo import cases as mc_cases
-from cartpole_ros.montecarlo import evaluate, spec
-from cartpole_ros.montecarlo.designs import from_gains_file
-from cartpole_ros.montecarlo.results import cell, columns
-from cartpole_ros.montecarlo.run import fast_task
-from cartpole_ros.montecarlo.runner import open_cluster, run_all
-from cartpole_ros.paths import config_path
+from cartpole_ros.tools.montecarlo import cases as mc_cases
+from cartpole_ros.tools.montecarlo import evaluate, spec
+from cartpole_ros.tools.montecarlo.designs import from_gains_file
+from cartpole_ros.tools.montecarlo.results import cell, columns
+from cartpole_ros.tools.montecarlo.run import fast_task
+from cartpole_ros.tools.montecarlo.runner import open_cluster, run_all
+from cartpole_ros.core.paths import config_path
 
 from rosgraph import PYTHON, REPO, start, stop
 
@@ -33,7 +33,7 @@ DURATION = "2.5"
 
 
 def _montecarlo(out: Path, *extra: str, timeout: float = 900) -> subprocess.CompletedProcess:
-    argv = [PYTHON, "-m", "cartpole_ros.cli", "montecarlo", "--cases", str(N_CASES), "--seed", "11",
+    argv = [PYTHON, "-m", "cartpole_ros.cli.main", "montecarlo", "--cases", str(N_CASES), "--seed", "11",
             "--duration", DURATION, "--step", "0.5", "-o", str(out)]
     for t in TOLS:
         argv += ["--tol", t]
@@ -98,7 +98,7 @@ def test_run_all_streams_results_in_completion_order() -> None:
 
 def test_interrupted_run_keeps_what_finished(tmp_path: Path) -> None:
     out = tmp_path / "int"
-    argv = [PYTHON, "-m", "cartpole_ros.cli", "montecarlo", "--cases", "400", "--seed", "3", "--duration", "2",
+    argv = [PYTHON, "-m", "cartpole_ros.cli.main", "montecarlo", "--cases", "400", "--seed", "3", "--duration", "2",
             "--step", "0.2", "--workers", "1", "--tol", "M=20%", "-o", str(out)]
     # SIGINT at its default in the child, as a shell gives a foreground job: an ignored SIGINT is
     # inherited through exec (a pytest started in the background has it), and the run would then
@@ -142,7 +142,7 @@ def test_existing_scheduler_and_sweep(tmp_path: Path) -> None:
     and gives the same rows as a LocalCluster; `cartpole sweep` makes one design per grid point."""
     from distributed import LocalCluster
 
-    argv = [PYTHON, "-m", "cartpole_ros.cli", "sweep", "--grid", "q1=1,15", "--grid", "cart_viscous_friction=0,3",
+    argv = [PYTHON, "-m", "cartpole_ros.cli.main", "sweep", "--grid", "q1=1,15", "--grid", "cart_viscous_friction=0,3",
             "--duration", "2", "--step", "0.5"]
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         res = subprocess.run(argv + ["--scheduler", cluster.scheduler_address, "--workers", "2", "-o",
@@ -158,9 +158,9 @@ def test_existing_scheduler_and_sweep(tmp_path: Path) -> None:
     # one design per grid point: q1 = 1 and q1 = 15 give different runs on the same rig
     assert rows[0]["max_abs_x_m"] != rows[2]["max_abs_x_m"]
     # independent: the q1 = 1 point is the design of `--q 1,1,0,0` run by simulate() here
-    from cartpole_ros.design import design
-    from cartpole_ros.rig import default_rig_path, load_rig
-    from cartpole_ros.simulate import simulate
+    from cartpole_ros.core.design import design
+    from cartpole_ros.core.rig import default_rig_path, load_rig
+    from cartpole_ros.core.simulate import simulate
 
     sim = simulate(design(load_rig(default_rig_path()), (1.0, 1.0, 0.0, 0.0)), 2.0, 0.5,
                    seed=int(rows[0]["noise_seed"]))

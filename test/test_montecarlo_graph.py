@@ -17,14 +17,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cartpole_ros.montecarlo import cases as mc_cases
-from cartpole_ros.montecarlo import evaluate
-from cartpole_ros.montecarlo.designs import from_gains_file
-from cartpole_ros.montecarlo.graph import bag_arrays, compare, run_graph_case
-from cartpole_ros.montecarlo.report import severity
-from cartpole_ros.montecarlo.results import read_table
-from cartpole_ros.paths import config_path
-from cartpole_ros.simulate import simulate
+from cartpole_ros.tools.montecarlo import cases as mc_cases
+from cartpole_ros.tools.montecarlo import evaluate
+from cartpole_ros.tools.montecarlo.designs import from_gains_file
+from cartpole_ros.tools.montecarlo.graph import bag_arrays, compare, run_graph_case
+from cartpole_ros.tools.montecarlo.report import severity
+from cartpole_ros.tools.montecarlo.results import read_table
+from cartpole_ros.core.paths import config_path
+from cartpole_ros.core.simulate import simulate
 
 import rosgraph
 from rosgraph import PYTHON, REPO, consecutive_domain_ids, ros_env, unique_domain_id
@@ -66,7 +66,7 @@ def test_graph_equals_simulate_on_every_metric(case: mc_cases.Case, tmp_path: Pa
     else:
         assert graph["held"], graph
 
-    ana = subprocess.run([PYTHON, "-m", "cartpole_ros.cli", "analyze", graph["_bag"]], cwd=REPO,
+    ana = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "analyze", graph["_bag"]], cwd=REPO,
                          capture_output=True, text=True, timeout=300)
     assert ana.returncode == 0, ana.stdout + ana.stderr
 
@@ -74,7 +74,7 @@ def test_graph_equals_simulate_on_every_metric(case: mc_cases.Case, tmp_path: Pa
 def test_cli_graph_path_worst_cases(tmp_path: Path) -> None:
     base = consecutive_domain_ids(2)[0]  # base + 1 is ours too (the two graph runs)
     out = tmp_path / "mc"
-    argv = [PYTHON, "-m", "cartpole_ros.cli", "montecarlo", "--cases", "6", "--seed", "2", "--duration", "2.5",
+    argv = [PYTHON, "-m", "cartpole_ros.cli.main", "montecarlo", "--cases", "6", "--seed", "2", "--duration", "2.5",
             "--tol", "cart_viscous_friction=0:5.4", "--tol", "M=20%", "--graph", "2", "--domain-base", str(base),
             "--workers", "2", "-o", str(out)]
     res = subprocess.run(argv, cwd=REPO, env=ros_env(base), capture_output=True, text=True, timeout=1200)

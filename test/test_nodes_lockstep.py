@@ -24,7 +24,7 @@ import rosgraph
 from rosgraph import REPO, wait_until, wait_while_progressing
 from test_nodes_support import PARAMS, graph, probe, summary
 
-from cartpole_ros import topics
+from cartpole_ros.ros import topics
 
 DURATION_S = 10.0
 STEP_M, STEP_AT_S = 0.5, 1.0
@@ -54,7 +54,7 @@ def run_lockstep(tmp_path, duration: float = DURATION_S, container: bool = False
     ex = ("-p", f"executor:={executor}")
     deep = n + 100
     with graph(tmp_path) as g, probe(g.domain, record=RECORDED, depth=deep, raw=True) as p:
-        if container:  # the three nodes in one process (cartpole_ros.nodes.container)
+        if container:  # the three nodes in one process (cartpole_ros.ros.nodes.container)
             g.start("container", *ex, "-p", "lockstep:=true", "-p", f"duration_s:={duration}", "-p", "paused:=true",
                     "-p", f"reference_schedule:=[{STEP_AT_S},{STEP_M}]",
                     *_deep(topics.JOINT_STATES, topics.TRUE_STATE, topics.STATE_ESTIMATE, topics.VOLTAGE_CMD,
@@ -109,7 +109,7 @@ def run_lockstep(tmp_path, duration: float = DURATION_S, container: bool = False
 
 def shipped_design():
     """config/gains.yaml's own gains (rosgraph.shipped_design) and the file's document."""
-    from cartpole_ros.rig import load_rig
+    from cartpole_ros.core.rig import load_rig
 
     doc = yaml.safe_load(open(PARAMS))
     return rosgraph.shipped_design(load_rig(REPO / "config" / "rigs" / "paper_table1.yaml")), doc
@@ -121,7 +121,7 @@ def first_run(tmp_path_factory):
 
 
 def test_lockstep_equals_ideal_simulation(first_run):
-    from cartpole_ros.simulate import simulate, step_reference
+    from cartpole_ros.core.simulate import simulate, step_reference
 
     d, doc = shipped_design()
     plant = doc["plant_node"]["ros__parameters"]

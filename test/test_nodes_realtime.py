@@ -20,8 +20,8 @@ import yaml
 from rosgraph import wait_until
 from test_nodes_support import PARAMS, graph, probe, summary, watchdog_cutoff
 
-from cartpole_ros import topics
-from cartpole_ros.controller import clamp
+from cartpole_ros.ros import topics
+from cartpole_ros.core.controller import clamp
 
 RECORDED = (topics.TRUE_STATE, topics.STATE_ESTIMATE, topics.VOLTAGE_CMD, topics.APPLIED_VOLTAGE)
 SHIPPED = yaml.safe_load(open(PARAMS))
@@ -139,8 +139,8 @@ def test_parameter_service_refuses_unstable_k_and_applies_a_valid_one(rt):
     assert p.get_parameters("controller_node", "K")[0] == K_SHIPPED
 
     # A valid, different K: the LQR design with heavier weights (computed here, checked stable).
-    from cartpole_ros.design import design
-    from cartpole_ros.rig import load_rig
+    from cartpole_ros.core.design import design
+    from cartpole_ros.core.rig import load_rig
     from rosgraph import REPO
 
     rec = SHIPPED["/**"]["ros__parameters"]["design"]

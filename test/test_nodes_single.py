@@ -17,7 +17,7 @@ import yaml
 from rosgraph import wait_until
 from test_nodes_support import PARAMS, graph, probe, summary, watchdog_cutoff
 
-from cartpole_ros import topics
+from cartpole_ros.ros import topics
 
 SHIPPED = yaml.safe_load(open(PARAMS))
 TIMEOUT_NS = int(round(SHIPPED["plant_node"]["ros__parameters"]["command_timeout_s"] * 1e9))
@@ -27,8 +27,8 @@ def _integrate_shipped(n_samples: int, act) -> dict:
     """An independent integration of the shipped plant: stamp -> true state at each sample t_k, after which
     ``act(sim, k)`` sets the period's voltage (and any disturbance); it returns False when it replaced the
     period's integration itself (a reset)."""
-    from cartpole_ros.plant import PlantSimulator
-    from cartpole_ros.rig import validate_rig_dict
+    from cartpole_ros.core.plant import PlantSimulator
+    from cartpole_ros.core.rig import validate_rig_dict
 
     shared, plant = SHIPPED["/**"]["ros__parameters"], SHIPPED["plant_node"]["ros__parameters"]
     rate, physics = plant["sensor_rate_hz"], plant["physics_rate_hz"]
@@ -182,8 +182,8 @@ def test_plant_refuses_nan_and_stale_commands_and_keeps_running(tmp_path):
 def test_observer_steps_like_the_core_observer(tmp_path):
     """Measurements and commands from the test; the estimates equal DiscreteObserver's,
     including a missing sample (predicted through) and an out-of-order one (dropped)."""
-    from cartpole_ros.controller import clamp
-    from cartpole_ros.observer import DiscreteObserver
+    from cartpole_ros.core.controller import clamp
+    from cartpole_ros.core.observer import DiscreteObserver
     from sensor_msgs.msg import JointState
 
     common = SHIPPED["/**"]["ros__parameters"]
@@ -205,7 +205,7 @@ def test_observer_steps_like_the_core_observer(tmp_path):
         volts = {0: 1.0, 1: -2.0, 2: 30.0, 3: 0.5, 5: -1.0, 6: 0.25, 7: 0.0}  # 30 V is clamped to 12 V
         rng = np.random.default_rng(1)
         for k in ks:
-            # Noise of a few mm / mrad: a plausible rig (cartpole_ros.stamps refuses a measurement that
+            # Noise of a few mm / mrad: a plausible rig (cartpole_ros.core.stamps refuses a measurement that
             # moved farther in one period than the rig can: 18 mm / 77 mrad at 500 Hz).
             y = (float(rng.normal(0, 0.002)), float(rng.normal(0.02, 0.005)))
             stamp = t0 + k * Ts
@@ -246,7 +246,7 @@ def test_controller_fault_latch_and_reset(tmp_path):
     estimate_timeout_s is 5 s at first so that a loaded machine cannot trip it by accident."""
     from sensor_msgs.msg import JointState
 
-    from cartpole_ros.nodes.controller_node import REARM_SAMPLES
+    from cartpole_ros.ros.nodes.controller_node import REARM_SAMPLES
 
     with graph(tmp_path) as g, probe(g.domain, record=(topics.VOLTAGE_CMD,)) as p:
         g.start("controller_node", "-p", "estimate_timeout_s:=5.0", "-p", "ride_through_s:=5.0")

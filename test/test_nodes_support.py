@@ -1,8 +1,8 @@
 """Helpers for the node tests (a probe node, starting the real node processes) + unit tests of
-cartpole_ros.topics and the nodes' instrumentation (no ROS graph).
+cartpole_ros.ros.topics and the nodes' instrumentation (no ROS graph).
 
 The graph tests (test_nodes_*.py) start each node as its own process
-(``python -m cartpole_ros.nodes.<name>``, own process group, own ROS_DOMAIN_ID,
+(``python -m cartpole_ros.ros.nodes.<name>``, own process group, own ROS_DOMAIN_ID,
 LOCALHOST discovery; stopped by rosgraph.processes() even when a test fails)
 and watch them from a :class:`Probe`: an rclpy node in the test process, in its
 own context, spun by a SingleThreadedExecutor (``spin_once(timeout_sec)``) in a
@@ -23,14 +23,14 @@ import pytest
 
 from rosgraph import REPO, processes, ros_env, start, unique_domain_id, wait_until
 
-from cartpole_ros import topics
+from cartpole_ros.ros import topics
 
 PARAMS = str(REPO / "config" / "gains.yaml")
 NODE_NAMES = ("plant_node", "observer_node", "controller_node")
 
 
 def node_cmd(name: str, *extra: str, params: str | None = PARAMS) -> list[str]:
-    cmd = [sys.executable, "-m", f"cartpole_ros.nodes.{name}", "--ros-args"]
+    cmd = [sys.executable, "-m", f"cartpole_ros.ros.nodes.{name}", "--ros-args"]
     if params:
         cmd += ["--params-file", params]
     return cmd + list(extra)
@@ -304,7 +304,7 @@ def test_qos_profile():
 
 
 def test_stat_percentiles():
-    from cartpole_ros.nodes.common import Stat
+    from cartpole_ros.ros.nodes.common import Stat
 
     s = Stat()
     for v in range(1, 1001):
@@ -316,7 +316,7 @@ def test_stat_percentiles():
 
 
 def test_precheck_args(tmp_path):
-    from cartpole_ros.nodes.common import precheck_args
+    from cartpole_ros.ros.nodes.common import precheck_args
 
     bad = tmp_path / "bad.yaml"
     bad.write_text("controller_node:\n  ros__parameters:\n    K: [1.0, 2.0\n")

@@ -150,7 +150,7 @@ def test_setup_py_declares_no_ros_wheel():
 
 
 def test_console_scripts_match_ament_env():
-    from cartpole_ros import ament_env
+    from cartpole_ros.core import ament_env
 
     scripts = _setup_kwarg("entry_points")["console_scripts"]
     declared = {}
@@ -320,7 +320,7 @@ def test_colcon_installed_cartpole_runs(colcon_install):
     assert Path(module_file).is_relative_to(site)
     assert Path(share) == colcon_install / "share" / PKG
     # a rig profile by name is found in the installed share directory, not in the checkout
-    code = "from cartpole_ros.rigs import resolve_rig; print(resolve_rig('quanser_ip02').path)"
+    code = "from cartpole_ros.core.rigs import resolve_rig; print(resolve_rig('quanser_ip02').path)"
     proc = subprocess.run([sys.executable, "-c", code], env={**env, "CARTPOLE_RIGS": str(colcon_install / "none")},
                           capture_output=True, text=True, timeout=120, cwd=colcon_install)
     assert proc.returncode == 0, proc.stderr
@@ -332,7 +332,7 @@ def test_colcon_installed_cartpole_runs(colcon_install):
 
 def _run_ament_env(prefix: Path, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "cartpole_ros.ament_env", "--prefix", str(prefix), *args],
+        [sys.executable, "-m", "cartpole_ros.core.ament_env", "--prefix", str(prefix), *args],
         env=_child_env(PYTHONPATH=str(REPO)), capture_output=True, text=True, timeout=120, cwd=REPO,
     )
 
@@ -375,7 +375,7 @@ def test_ament_env_creates_layout(tmp_path, copy):
 
 
 def ament_target(exe: str) -> str:
-    from cartpole_ros import ament_env
+    from cartpole_ros.core import ament_env
 
     return ament_env.ENTRY_POINTS[exe]
 
@@ -395,7 +395,7 @@ def _fake_source(root: Path, with_config: bool = True) -> Path:
 
 
 def test_ament_env_switches_between_copy_and_symlink(tmp_path):
-    from cartpole_ros import ament_env
+    from cartpole_ros.core import ament_env
 
     src = _fake_source(tmp_path / "src")
     prefix = tmp_path / "p"
@@ -418,7 +418,7 @@ def test_ament_env_switches_between_copy_and_symlink(tmp_path):
 
 
 def test_ament_env_long_interpreter_path_uses_sh_trampoline(tmp_path):
-    from cartpole_ros import ament_env
+    from cartpole_ros.core import ament_env
 
     long_dir = tmp_path / ("d" * 60) / ("e" * 60) / "with space"
     long_dir.mkdir(parents=True)
@@ -461,7 +461,7 @@ def _share_dir_in_child(ament_prefix_path: str | None, source: Path = REPO, sys_
     if ament_prefix_path is not None:
         env["AMENT_PREFIX_PATH"] = ament_prefix_path
     code = ("import sys\n" + (f"sys.prefix = {str(sys_prefix)!r}\n" if sys_prefix is not None else "")
-            + "from cartpole_ros.ament_env import share_dir\nprint(share_dir())")
+            + "from cartpole_ros.core.ament_env import share_dir\nprint(share_dir())")
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                           timeout=120, cwd="/")
     if fails:

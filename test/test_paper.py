@@ -37,7 +37,7 @@ FIGS = ("fig8_cart_position_no_nbar.png", "fig9_pendulum_angle_no_nbar.png", "fi
 
 def _paper(out: Path, *extra: str, q1: str = "15", duration: str = "2", timeout: float = 180,
            env=None) -> subprocess.CompletedProcess:
-    return subprocess.run([PYTHON, "-m", "cartpole_ros.cli", "paper", "-o", str(out), "--q1", q1,
+    return subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "paper", "-o", str(out), "--q1", q1,
                            "--duration", duration, *extra], cwd=REPO, env=env or ros_env(unique_domain_id()),
                           capture_output=True, text=True, timeout=timeout)
 
@@ -55,10 +55,10 @@ def _by_sample(stamps_ns: np.ndarray, values: np.ndarray, period_ns: int) -> dic
 
 def _check_against_simulate(bag: Path, q1: float, observer: bool, nbar: bool, duration: float) -> int:
     """Every recorded x, theta, u equals simulate() of the same design and scenario; returns n."""
-    from cartpole_ros.bag.reader import load_series
-    from cartpole_ros.design import design
-    from cartpole_ros.rig import default_rig_path, load_rig
-    from cartpole_ros.simulate import simulate
+    from cartpole_ros.orchestration.bag.reader import load_series
+    from cartpole_ros.core.design import design
+    from cartpole_ros.core.rig import default_rig_path, load_rig
+    from cartpole_ros.core.simulate import simulate
 
     d = design(load_rig(default_rig_path()), (q1, 1.0, 0.0, 0.0))
     sim = simulate(d, duration, 1.0, initial_state=(0.0, 0.0, 0.0, 0.0), use_observer=observer, use_pregain=nbar)
@@ -138,7 +138,7 @@ def test_paper_short(tmp_path: Path) -> None:
     (["--duration", "0"], "--duration"),
 ])
 def test_paper_bad_arguments(tmp_path: Path, args: list[str], expect: str) -> None:
-    res = subprocess.run([PYTHON, "-m", "cartpole_ros.cli", "paper", "-o", str(tmp_path / "p"), *args], cwd=REPO,
+    res = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "paper", "-o", str(tmp_path / "p"), *args], cwd=REPO,
                          env=ros_env(unique_domain_id()), capture_output=True, text=True, timeout=60)
     assert res.returncode == 2, res.stdout + res.stderr
     assert expect in res.stderr and "Traceback" not in res.stderr

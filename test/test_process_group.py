@@ -1,4 +1,4 @@
-"""cartpole_ros.process_group.end_group: the leader and what it left in its group are gone."""
+"""cartpole_ros.orchestration.process_group.end_group: the leader and what it left in its group are gone."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import sys
 
 from rosgraph import wait_until
 
-from cartpole_ros.process_group import end_group
+from cartpole_ros.orchestration.process_group import end_group
 
 # A leader that ignores SIGINT (so the second step is needed) and leaves a child in its group.
 LEADER = ("import signal, subprocess, sys, time; signal.signal(signal.SIGINT, signal.SIG_IGN); "

@@ -114,7 +114,7 @@ import pytest  # noqa: E402
 from rosgraph import REPO, PYTHON, processes, ros_env, start, stop, unique_domain_id, wait_until  # noqa: E402
 
 pytestmark = pytest.mark.slow
-CARTPOLE = [PYTHON, "-m", "cartpole_ros.cli"]
+CARTPOLE = [PYTHON, "-m", "cartpole_ros.cli.main"]
 
 
 def _why(out: str) -> str:
@@ -171,7 +171,7 @@ def _mcap_read(bagdir: Path) -> tuple[dict[str, int], dict[str, int]]:
 
 
 def test_ros_environment_defaults_to_localhost() -> None:
-    from cartpole_ros.bag.common import ros_environment
+    from cartpole_ros.orchestration.bag.common import ros_environment
 
     env: dict[str, str] = {}
     assert ros_environment(env) == "ROS_DOMAIN_ID=0 (unset), discovery LOCALHOST"
@@ -300,9 +300,9 @@ def test_launch_record_plumbing(tmp_path: Path) -> None:
     """What `--record` passes to the nodes and writes to DIR/params.yaml."""
     import yaml
 
-    from cartpole_ros.bag.analysis import initial_reference
-    from cartpole_ros.gains import load_gains
-    from cartpole_ros.launcher import Launcher
+    from cartpole_ros.orchestration.bag.analysis import initial_reference
+    from cartpole_ros.core.gains import load_gains
+    from cartpole_ros.orchestration.launch import Launcher
 
     launcher = Launcher(record=tmp_path / "bag", lockstep=True, duration=3.0,
                         node_params={"controller": {"reference": 1.0, "Nbar": 1.0},

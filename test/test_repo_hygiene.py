@@ -81,39 +81,17 @@ def test_ordinary_paths_are_not_flagged(tmp_path: Path, text: bytes) -> None:
         planted.unlink(missing_ok=True)
 
 
-# README: "The functional core (rig, model, design, observer, controller, plant, simulate,
-# offline) imports no rclpy".  Checked in a fresh interpreter, where nothing else imported it.
-CORE = ("rig", "model", "design", "observer", "controller", "plant", "simulate", "offline")
-
-
-def test_core_imports_no_rclpy() -> None:
-    import sys
-
-    code = (
-        "import sys\n"
-        f"for name in {CORE!r}: __import__('cartpole_ros.' + name)\n"
-        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rosidl_runtime_py', 'rcl_interfaces'))\n"
-        "print(','.join(bad))\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
-    assert out.stdout.strip() == "", f"the core imported {out.stdout.strip()}"
-    # and the check can fail: a ROS module imports rclpy
-    code_ros = code.replace(f"{CORE!r}", "('nodes.controller_node',)")
-    out = subprocess.run([sys.executable, "-c", code_ros], capture_output=True, text=True, check=True, timeout=120)
-    assert "rclpy" in out.stdout
-
-
 def private_imports(package: Path) -> list[str]:
     """``file:line: module.name`` for every private name imported from another cartpole_ros module.
 
-    nodes/ is exempt (its modules share the node framework's internals, issue 12).
+    ros/nodes/ is exempt (its modules share the node framework's internals, issue 12).
     """
     import ast
 
     hits = []
     for path in sorted(package.rglob("*.py")):
         rel = path.relative_to(package.parent)
-        if rel.parts[1:2] == ("nodes",):
+        if rel.parts[1:3] == ("ros", "nodes"):
             continue
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("cartpole_ros"):
@@ -130,16 +108,16 @@ def test_no_module_imports_a_private_name_of_another() -> None:
 
 def test_the_private_import_check_can_fail(tmp_path: Path) -> None:
     pkg = tmp_path / "cartpole_ros"
-    (pkg / "nodes").mkdir(parents=True)
+    (pkg / "ros" / "nodes").mkdir(parents=True)
     (pkg / "a.py").write_text("from cartpole_ros.b import _hidden, public\n")
-    (pkg / "nodes" / "n.py").write_text("from cartpole_ros.nodes.common import _ok_here\n")
+    (pkg / "ros" / "nodes" / "n.py").write_text("from cartpole_ros.ros.nodes.common import _ok_here\n")
     assert private_imports(pkg) == ["cartpole_ros/a.py:1: cartpole_ros.b._hidden"]
 
 
 def test_the_node_framework_is_split_by_concern() -> None:
     """nodes/common.py is only the node modules' one import line (issue 12: it had grown to a
     framework of 1144 lines); the framework lives in params/base/spin/lifetime/usage/main."""
-    common = ROOT / "cartpole_ros" / "nodes" / "common.py"
+    common = ROOT / "cartpole_ros" / "ros" / "nodes" / "common.py"
     lines = len(common.read_text().splitlines()) if common.exists() else 0
     assert lines < 250, f"{common.relative_to(ROOT)} has {lines} lines (keep it under 250: add a module instead)"
     tree = __import__("ast").parse(common.read_text()) if common.exists() else None

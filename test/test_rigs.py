@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 import yaml
 
-from cartpole_ros.errors import CartpoleError
-from cartpole_ros.rig import RigParams, load_rig, validate_rig_dict
+from cartpole_ros.core.errors import CartpoleError
+from cartpole_ros.core.rig import RigParams, load_rig, validate_rig_dict
 from rosgraph import REPO
 
 RIGS = REPO / "config" / "rigs"
@@ -29,7 +29,7 @@ def cartpole(*args, env=None, timeout=120):
     starts its graph there, and is ended with its group)."""
     from rosgraph import ros_env, stop, unique_domain_id
 
-    proc = subprocess.Popen([sys.executable, "-m", "cartpole_ros.cli", *args], stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "cartpole_ros.cli.main", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, cwd=REPO, start_new_session=True,
                             env=ros_env(unique_domain_id(), **(env or {})))
     try:
@@ -106,7 +106,7 @@ def test_cart_encoder_forms_are_strict(tmp_path, change, words):
 
 
 def test_rig_names_user_folder_and_files(isolated, tmp_path):
-    from cartpole_ros.rigs import available_rigs, resolve_rig
+    from cartpole_ros.core.rigs import available_rigs, resolve_rig
 
     assert resolve_rig(None).name == "paper_table1" and resolve_rig(None).source == "package"
     assert resolve_rig("quanser_ip02").path == IP02.resolve()
@@ -224,7 +224,7 @@ def test_reference_beyond_the_rail_refused(isolated):
 
 
 def test_launch_designs_then_caches_and_says_which(isolated):
-    from cartpole_ros.rigs import select_gains
+    from cartpole_ros.core.rigs import select_gains
 
     first = select_gains("quanser_ip02", None, None)
     assert "designed now" in first.how and first.path.is_file()
@@ -241,8 +241,8 @@ def test_launch_designs_then_caches_and_says_which(isolated):
 # --------------------------------------------------------------------------- gentle start
 
 def test_observer_starts_from_the_first_measurement():
-    from cartpole_ros.design import design
-    from cartpole_ros.observer import DiscreteObserver
+    from cartpole_ros.core.design import design
+    from cartpole_ros.core.observer import DiscreteObserver
 
     d = design(RigParams())
     obs = DiscreteObserver(d.Ad, d.Bd, d.M_d)
@@ -253,8 +253,8 @@ def test_observer_starts_from_the_first_measurement():
 
 @pytest.mark.parametrize("rig_path", [PAPER, IP02], ids=["paper", "ip02"])
 def test_gentle_start_keeps_the_first_second_well_below_the_limit(rig_path):
-    from cartpole_ros.design import design
-    from cartpole_ros.simulate import simulate
+    from cartpole_ros.core.design import design
+    from cartpole_ros.core.simulate import simulate
 
     d = design(load_rig(rig_path))
     x0 = (0.0, 0.02, 0.0, 0.0)  # the shipped plant's initial state
@@ -271,8 +271,8 @@ def test_gentle_start_keeps_the_first_second_well_below_the_limit(rig_path):
 def test_bench_takes_the_rig_of_the_params(isolated):
     import argparse
 
-    from cartpole_ros.bench.core import measure
-    from cartpole_ros.commands.bench import _gains, _rig
+    from cartpole_ros.tools.bench.core import measure
+    from cartpole_ros.cli.commands.bench import _gains, _rig
 
     args = argparse.Namespace(rig="quanser_ip02", params=None, rate=500.0)
     rig = _rig(args)
@@ -285,8 +285,8 @@ def test_bench_takes_the_rig_of_the_params(isolated):
 
 
 def test_launch_margin_is_the_controllers():
-    from cartpole_ros.experiment import DEFAULT_REFERENCE_MARGIN_M
-    from cartpole_ros.nodes.controller_node import controller_params
+    from cartpole_ros.orchestration.experiment import DEFAULT_REFERENCE_MARGIN_M
+    from cartpole_ros.ros.nodes.controller_node import controller_params
 
     spec = next(p for p in controller_params() if p.name == "reference_margin_m")
     assert spec.default == DEFAULT_REFERENCE_MARGIN_M

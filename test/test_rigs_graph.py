@@ -27,7 +27,7 @@ LOOP_TOPICS = ("/cartpole/joint_states", "/cartpole/state_estimate", "/cartpole/
 
 def launch(tmp_path, *args, timeout=300.0):
     env = ros_env(unique_domain_id(), XDG_CACHE_HOME=str(tmp_path / "cache"), CARTPOLE_RIGS=str(tmp_path / "none"))
-    proc = start([sys.executable, "-m", "cartpole_ros.cli", "launch", "--rig", "quanser_ip02", *args], env)
+    proc = start([sys.executable, "-m", "cartpole_ros.cli.main", "launch", "--rig", "quanser_ip02", *args], env)
     try:
         out, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -44,7 +44,7 @@ def summary_of(out: str) -> dict:
 
 
 def raw_digest(bag) -> dict:
-    from cartpole_ros.bag.reader import BagReader
+    from cartpole_ros.orchestration.bag.reader import BagReader
 
     digests = {t: hashlib.sha256() for t in LOOP_TOPICS}
     counts = dict.fromkeys(LOOP_TOPICS, 0)
@@ -77,10 +77,10 @@ def test_lockstep_runs_are_byte_identical(lockstep_runs):
 
 
 def test_lockstep_run_is_the_ideal_quantised_loop_of_the_rig(lockstep_runs):
-    from cartpole_ros.bag.reader import load_series
-    from cartpole_ros.design import design
-    from cartpole_ros.rig import load_rig
-    from cartpole_ros.simulate import simulate, step_reference
+    from cartpole_ros.orchestration.bag.reader import load_series
+    from cartpole_ros.core.design import design
+    from cartpole_ros.core.rig import load_rig
+    from cartpole_ros.core.simulate import simulate, step_reference
 
     bag, out = lockstep_runs[0]
     rig = load_rig(IP02)

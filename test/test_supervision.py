@@ -32,7 +32,7 @@ from test_graph_common import pids_gone
 
 pytestmark = pytest.mark.slow
 
-CARTPOLE = [PYTHON, "-m", "cartpole_ros.cli"]
+CARTPOLE = [PYTHON, "-m", "cartpole_ros.cli.main"]
 STARTED = re.compile(r"\[launch\] (?:started|standby) (\S+) \(pid (\d+)\)")
 LOOP_CLOSED = "first valid command: state released"
 THETA_HELD = 0.35  # rad: the controller's default trip; below it the pendulum is held up
@@ -118,7 +118,7 @@ NODES = ("plant_node", "observer_node", "controller_node")
 def test_node_help_exits_0_without_a_node(node, tmp_path):
     env = ros_env(unique_domain_id())
     t = time.monotonic()
-    res = subprocess.run([PYTHON, "-m", f"cartpole_ros.nodes.{node}", "--help"], env=env, cwd=REPO,
+    res = subprocess.run([PYTHON, "-m", f"cartpole_ros.ros.nodes.{node}", "--help"], env=env, cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     took = time.monotonic() - t
     print(f"{node} --help: exit {res.returncode} in {took:.2f} s (machine shared, loaded)")
@@ -128,9 +128,9 @@ def test_node_help_exits_0_without_a_node(node, tmp_path):
     # every declared parameter is listed with its unit-bearing description
     from importlib import import_module
 
-    from cartpole_ros.nodes.common import parameter_specs
+    from cartpole_ros.ros.nodes.common import parameter_specs
 
-    module = import_module(f"cartpole_ros.nodes.{node}")
+    module = import_module(f"cartpole_ros.ros.nodes.{node}")
     cls = next(v for v in vars(module).values() if isinstance(v, type) and getattr(v, "NODE_NAME", "") == node)
     for spec in parameter_specs(cls):
         assert f"  {spec.name} (" in res.stdout, spec.name
@@ -138,7 +138,7 @@ def test_node_help_exits_0_without_a_node(node, tmp_path):
     # -h too; and rcl never ran: it would have written its log file into ROS_LOG_DIR
     logs = tmp_path / "ros_log"
     logs.mkdir()
-    res = subprocess.run([PYTHON, "-m", f"cartpole_ros.nodes.{node}", "-h"], env={**env, "ROS_LOG_DIR": str(logs)},
+    res = subprocess.run([PYTHON, "-m", f"cartpole_ros.ros.nodes.{node}", "-h"], env={**env, "ROS_LOG_DIR": str(logs)},
                          cwd=REPO, capture_output=True, text=True, timeout=60)
     assert res.returncode == 0 and res.stdout.startswith("usage:"), res.stderr
     assert list(logs.iterdir()) == []
@@ -164,7 +164,7 @@ def test_node_help_next_to_a_running_graph_makes_no_node(tmp_path):
     try:
         assert watcher.stdout.readline().strip() == "ready"
         for node in NODES:
-            res = subprocess.run([PYTHON, "-m", f"cartpole_ros.nodes.{node}", "--help"], env=env, cwd=REPO,
+            res = subprocess.run([PYTHON, "-m", f"cartpole_ros.ros.nodes.{node}", "--help"], env=env, cwd=REPO,
                                  capture_output=True, text=True, timeout=60)
             assert res.returncode == 0
         # a control: a node that is made is seen by the same watcher
@@ -184,7 +184,7 @@ def test_node_help_next_to_a_running_graph_makes_no_node(tmp_path):
 
 
 def test_node_unknown_argument_exit_2():
-    res = subprocess.run([PYTHON, "-m", "cartpole_ros.nodes.controller_node", "bogus", "--ros-args", "-p", "x:=1"],
+    res = subprocess.run([PYTHON, "-m", "cartpole_ros.ros.nodes.controller_node", "bogus", "--ros-args", "-p", "x:=1"],
                          env=ros_env(unique_domain_id()), cwd=REPO, capture_output=True, text=True, timeout=60)
     assert res.returncode == 2
     assert res.stderr.strip().splitlines() == [
@@ -282,7 +282,7 @@ def test_unread_stdout_pipe_does_not_stall_the_loop(tmp_path):
     script = tmp_path / "run.py"
     script.write_text(textwrap.dedent(f"""
         import sys
-        from cartpole_ros.launch import Launcher
+        from cartpole_ros.orchestration.launch import Launcher
         sys.exit(Launcher(duration=30, record={str(bag)!r}, log_dir={str(logs)!r},
                           ros_args={{"plant": ["--log-level", "debug"]}}).run())
     """))
@@ -614,7 +614,7 @@ def test_plant_exec_driver_in_place_of_plant_node(tmp_path):
     """A third-party driver executable (here a wrapper script around the simulator node) as the
     plant: started and logged by its own name, the summary works, nothing assumes plant_node."""
     driver = tmp_path / "acme_driver"
-    driver.write_text(f"#!/bin/sh\nexec {PYTHON} -m cartpole_ros.nodes.plant_node \"$@\"\n")
+    driver.write_text(f"#!/bin/sh\nexec {PYTHON} -m cartpole_ros.ros.nodes.plant_node \"$@\"\n")
     driver.chmod(0o755)
     env = ros_env(unique_domain_id(), ROS_LOG_DIR=str(tmp_path / "logs"))
     # With --record: a driver is not held, so the loop is -- observer and controller start once the

@@ -45,7 +45,7 @@ def test_gif_frame_count_is_fps_times_duration(tmp_path, joint_stamps):
     from PIL import Image
 
     out = tmp_path / "demo.gif"
-    done = subprocess.run([sys.executable, "-m", "cartpole_ros.cli", "animate", str(BAG), "-o", str(out),
+    done = subprocess.run([sys.executable, "-m", "cartpole_ros.cli.main", "animate", str(BAG), "-o", str(out),
                            "--fps", str(FPS)], cwd=REPO, capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, done.stderr
     assert done.stderr == ""  # no progress line: stderr is not a terminal here
@@ -66,9 +66,9 @@ def test_gif_frame_count_is_fps_times_duration(tmp_path, joint_stamps):
 
 @pytest.mark.parametrize("at", [1.0, 3.3, 5.0, 8.75])
 def test_frame_shows_the_recorded_angle(at, joint_stamps):
-    from cartpole_ros.view.animate import RigDrawing, load_run
-    from cartpole_ros.view.bridge import rig_from_params_file
-    from cartpole_ros.view.scene import geometry_from_rig
+    from cartpole_ros.tools.view.animate import RigDrawing, load_run
+    from cartpole_ros.tools.view.bridge import rig_from_params_file
+    from cartpole_ros.tools.view.scene import geometry_from_rig
 
     rig, ref0 = rig_from_params_file(BAG / "params.yaml")
     drawing = RigDrawing(load_run(BAG, rig, ref0), geometry_from_rig(rig))

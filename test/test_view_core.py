@@ -16,16 +16,16 @@ import yaml
 
 from rosgraph import REPO
 
-from cartpole_ros.rig import load_rig
-from cartpole_ros.view import scene
-from cartpole_ros.view.urdf import urdf_from_rig
+from cartpole_ros.core.rig import load_rig
+from cartpole_ros.tools.view import scene
+from cartpole_ros.ros.urdf import urdf_from_rig
 
 RIG_FILE = REPO / "config" / "rig.yaml"
 URDF_FILE = REPO / "urdf" / "cartpole.urdf"
 
 
 def _cli(*args, env=None):
-    return subprocess.run([sys.executable, "-m", "cartpole_ros.cli", *args], cwd=REPO, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "cartpole_ros.cli.main", *args], cwd=REPO, capture_output=True,
                           text=True, timeout=120, env=env)
 
 
@@ -124,8 +124,8 @@ def test_scene_update_carries_x_and_theta():
 def test_cdr_header_stamp_reads_the_serialized_header():
     from rclpy.serialization import serialize_message
 
-    from cartpole_ros import topics
-    from cartpole_ros.view.bridge import cdr_header_stamp
+    from cartpole_ros.ros import topics
+    from cartpole_ros.tools.view.bridge import cdr_header_stamp
 
     msg = topics.write_measurement(topics.make_joint_states(), 1_797_000_123_456_789_012, 0.1, 0.2)
     assert cdr_header_stamp(serialize_message(msg)) == 1_797_000_123_456_789_012
@@ -133,7 +133,7 @@ def test_cdr_header_stamp_reads_the_serialized_header():
 
 
 def test_estimation_error_pairs_by_stamp():
-    from cartpole_ros.view.bridge import EstimationError
+    from cartpole_ros.tools.view.bridge import EstimationError
 
     e = EstimationError(keep=4)  # partners stored as (x, theta); identity decode
     e.measurement(10, (1.0, 0.1))
@@ -152,11 +152,11 @@ def test_estimation_error_pairs_by_stamp():
 # --------------------------------------------------------------------------- layout
 
 def test_shipped_layout_is_current_and_complete():
-    from cartpole_ros.view.bridge import DERIVED_TOPIC, SERVED_TOPICS
-    from cartpole_ros.view.layout import layout_json
+    from cartpole_ros.tools.view.bridge import DERIVED_TOPIC, SERVED_TOPICS
+    from cartpole_ros.tools.view.layout import layout_json
 
     shipped = (REPO / "foxglove" / "cartpole_layout.json").read_text()
-    assert shipped == layout_json(), "regenerate: python -m cartpole_ros.view.layout"
+    assert shipped == layout_json(), "regenerate: python -m cartpole_ros.tools.view.layout"
     doc = json.loads(shipped)
     panels = []
 
@@ -189,7 +189,7 @@ class _Tty(io.StringIO):
 
 
 def test_progress_line_and_time_left():
-    from cartpole_ros.progress import format_progress
+    from cartpole_ros.orchestration.progress import format_progress
 
     assert format_progress("paper", 3, 9, 60.0, "runs") == "paper:  33% (3/9 runs) 1:00 elapsed, ~2:00 left"
     assert format_progress("play", 9, 9, 61.0) == "play: 100% (9/9) 1:01 elapsed"
@@ -197,7 +197,7 @@ def test_progress_line_and_time_left():
 
 
 def test_progress_only_on_a_terminal(monkeypatch):
-    from cartpole_ros.progress import Progress, progress_enabled
+    from cartpole_ros.orchestration.progress import Progress, progress_enabled
 
     monkeypatch.delenv("CI", raising=False)
     monkeypatch.delenv("CARTPOLE_PROGRESS", raising=False)
@@ -247,7 +247,7 @@ def test_recover_shows_progress_on_a_terminal_only(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("CI", "CARTPOLE_PROGRESS")}
     env["TERM"] = "xterm"
     master, slave = pty.openpty()
-    proc = subprocess.Popen([sys.executable, "-m", "cartpole_ros.cli", "record", "--recover", str(truncated("a"))],
+    proc = subprocess.Popen([sys.executable, "-m", "cartpole_ros.cli.main", "record", "--recover", str(truncated("a"))],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=slave, env=env)
     os.close(slave)
     seen = b""

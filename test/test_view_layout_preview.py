@@ -1,4 +1,4 @@
-"""The docs' picture of the layout (cartpole_ros/view/layout_preview.py) draws exactly the shipped
+"""The docs' picture of the layout (cartpole_ros/tools/view/layout_preview.py) draws exactly the shipped
 layout's panels and series, from the messages given -- checked on a capture made here, against
 the layout JSON read here and values computed here."""
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from cartpole_ros.view import layout_preview as lp
+from cartpole_ros.tools.view import layout_preview as lp
 
 REPO = Path(__file__).resolve().parent.parent
 LAYOUT = json.loads((REPO / "foxglove" / "cartpole_layout.json").read_text())

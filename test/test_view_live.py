@@ -57,7 +57,7 @@ class Launch:
 
     def __init__(self, args, env):
         self.env = env
-        self.proc = subprocess.Popen([sys.executable, "-m", "cartpole_ros.cli", "launch", *args], env=env, cwd=REPO,
+        self.proc = subprocess.Popen([sys.executable, "-m", "cartpole_ros.cli.main", "launch", *args], env=env, cwd=REPO,
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                      start_new_session=True)
         self.lines: list[str] = []
@@ -305,8 +305,8 @@ def _stall_run(tmp_path, label: str, stuck: bool) -> dict:
     watch = client = None
     try:
         tree = _descendants(launch.proc.pid)
-        viewer = [p for p, c in tree.items() if "cartpole_ros.cli view" in c and f"--port {port}" in c]
-        plant = [p for p, c in tree.items() if "plant_node" in c and "cartpole_ros.cli launch" not in c]
+        viewer = [p for p, c in tree.items() if "cartpole_ros.cli.main view" in c and f"--port {port}" in c]
+        plant = [p for p, c in tree.items() if "plant_node" in c and "cartpole_ros.cli.main launch" not in c]
         assert len(viewer) == 1 and plant, tree
         loop_cpus = os.sched_getaffinity(plant[0])
         # every thread of the viewer (rclpy's, DDS's, the SDK's server threads), not only its main one
@@ -463,7 +463,7 @@ def test_play_view_serves_the_replayed_bag(tmp_path):
     and the scene shows the recorded x and theta of the same stamp."""
     env = ros_env(unique_domain_id())
     port = _free_port()
-    play = subprocess.Popen([sys.executable, "-m", "cartpole_ros.cli", "play", str(REPO / "bags" / "demo"),
+    play = subprocess.Popen([sys.executable, "-m", "cartpole_ros.cli.main", "play", str(REPO / "bags" / "demo"),
                              "--view", str(port)], env=env, cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     lines: list[str] = []
@@ -503,7 +503,7 @@ def test_play_view_serves_the_replayed_bag(tmp_path):
     print(f"play --view: client decoded {len(joints)} recorded joint states, {matched} scene frames matched")
     assert len(joints) >= 100 and matched >= 20  # loose: the viewer yields to other load (nice +10)
     # the stamps are the bag's: they lie within the recording
-    from cartpole_ros.bag.reader import load_series
+    from cartpole_ros.orchestration.bag.reader import load_series
 
     recorded = set(load_series(REPO / "bags" / "demo").joint_states.t_stamp.tolist())
     assert set(joints) <= recorded

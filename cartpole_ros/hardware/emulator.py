@@ -4,7 +4,7 @@
 bytes out; time is passed in): integer encoder counts, a PWM duty of ``pwm_max``
 steps on a measured supply voltage, its own answer latency, a device watchdog
 (PWM off after ``watchdog_ms`` without SET_PWM), end-stop switches, host-frame
-error counting -- with :class:`cartpole_ros.plant.PlantSimulator` as the rig it
+error counting -- with :class:`cartpole_ros.core.plant.PlantSimulator` as the rig it
 drives.  :class:`PtyDevice` puts it on a pty (what a USB-serial rig looks like to
 the host) and injects line faults: drop the line, corrupt a fraction of the
 bytes, stall the firmware.
@@ -24,10 +24,10 @@ import time
 import tty
 from dataclasses import dataclass, field
 
-from cartpole_ros.errors import CartpoleError
+from cartpole_ros.core.errors import CartpoleError
 from cartpole_ros.hardware import protocol as P
-from cartpole_ros.plant import PlantSimulator
-from cartpole_ros.rig import RigParams
+from cartpole_ros.core.plant import PlantSimulator
+from cartpole_ros.core.rig import RigParams
 
 
 class EmulatorError(CartpoleError):

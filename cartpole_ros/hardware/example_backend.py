@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from cartpole_ros.rig_interface import Capabilities, EncoderReading, Rig, RigLimits, RigStatus
+from cartpole_ros.core.rig_interface import Capabilities, EncoderReading, Rig, RigLimits, RigStatus
 
 
 class _Device:

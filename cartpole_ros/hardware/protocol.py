@@ -21,7 +21,7 @@ import binascii
 import struct
 from dataclasses import dataclass, field
 
-from cartpole_ros.errors import CartpoleError
+from cartpole_ros.core.errors import CartpoleError
 
 SOF = 0xA5
 HEADER_LEN = 4  # SOF, TYPE, SEQ, LEN

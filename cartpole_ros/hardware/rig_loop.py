@@ -1,4 +1,4 @@
-"""A plain-Python control loop over any :class:`~cartpole_ros.rig_interface.Rig` (no ROS).
+"""A plain-Python control loop over any :class:`~cartpole_ros.core.rig_interface.Rig` (no ROS).
 
 The functional core's observer and controller, the rig behind the interface, the
 loop timed on the wall clock: what the generic rig node + observer + controller do,
@@ -11,10 +11,10 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-from cartpole_ros.controller import StateFeedbackController
-from cartpole_ros.design import Design
-from cartpole_ros.observer import DiscreteObserver
-from cartpole_ros.rig_interface import Rig
+from cartpole_ros.core.controller import StateFeedbackController
+from cartpole_ros.core.design import Design
+from cartpole_ros.core.observer import DiscreteObserver
+from cartpole_ros.core.rig_interface import Rig
 
 
 @dataclass

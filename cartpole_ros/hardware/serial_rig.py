@@ -1,4 +1,4 @@
-"""SerialRig: a :class:`~cartpole_ros.rig_interface.Rig` over pyserial speaking the protocol of docs/hardware.md.
+"""SerialRig: a :class:`~cartpole_ros.core.rig_interface.Rig` over pyserial speaking the protocol of docs/hardware.md.
 
 Once per sample period the node calls :meth:`SerialRig.read`: one REQ_SAMPLE goes
 out, the answer with the same sequence number comes back (answers to earlier
@@ -29,7 +29,7 @@ import time
 from collections import deque
 
 from cartpole_ros.hardware import protocol as P
-from cartpole_ros.rig_interface import Capabilities, EncoderReading, Rig, RigError, RigLimits, RigStatus
+from cartpole_ros.core.rig_interface import Capabilities, EncoderReading, Rig, RigError, RigLimits, RigStatus
 
 DEFAULT_BAUD = 921600
 RECENT_FAULT_S = 5.0  # WARN "recovered from ..." this long after a fault cleared

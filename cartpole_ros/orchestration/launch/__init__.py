@@ -1,0 +1,45 @@
+"""``cartpole launch``: a plain Python launcher and supervisor for the node graph (no ROS ``launch``).
+
+One module per concern:
+
+* :mod:`~cartpole_ros.orchestration.launch.options` -- what the user asks (parsed, checked, no processes);
+* :mod:`~cartpole_ros.orchestration.launch.params` -- the parameter file: checked first, written beside a bag;
+* :mod:`~cartpole_ros.orchestration.launch.processes` -- starting/stopping processes, no orphans;
+* :mod:`~cartpole_ros.orchestration.launch.output` -- console and per-run log files, never blocking a node;
+* :mod:`~cartpole_ros.orchestration.launch.recording` -- ``--record``: the recorder and the lossless start;
+* :mod:`~cartpole_ros.orchestration.launch.client` -- the rclpy graph client (steps, graph time, summary data);
+* :mod:`~cartpole_ros.orchestration.launch.summary` -- the run summary (plain numpy);
+* :mod:`~cartpole_ros.orchestration.launch.supervisor` -- :class:`Launcher`, which puts them together.
+
+The topic names and QoS are the contract's (:mod:`cartpole_ros.ros.topics`).
+"""
+
+from cartpole_ros.orchestration.launch.options import (
+    NODES,
+    LaunchError,
+    ReferenceStep,
+    format_param,
+    node_name,
+    parse_cpu_affinity,
+    parse_nodes,
+    parse_reference_step,
+)
+from cartpole_ros.orchestration.launch.params import check_params_file, default_params_path
+from cartpole_ros.orchestration.launch.recording import RecordSpec
+from cartpole_ros.orchestration.launch.summary import format_summary
+from cartpole_ros.orchestration.launch.supervisor import DEFAULT_CPU_AFFINITY, ExtraProcess, Launcher, LaunchOptions, launch
+
+
+def __getattr__(name):  # the rclpy client only when asked for
+    if name == "GraphClient":
+        from cartpole_ros.orchestration.launch.client import GraphClient
+
+        return GraphClient
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = [
+    "NODES", "DEFAULT_CPU_AFFINITY", "Launcher", "LaunchOptions", "LaunchError", "launch",
+    "ExtraProcess", "RecordSpec", "ReferenceStep", "parse_reference_step", "parse_nodes", "parse_cpu_affinity",
+    "check_params_file", "default_params_path", "format_param", "format_summary", "node_name",
+]
