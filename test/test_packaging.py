@@ -7,7 +7,9 @@ marker of PKG wins, and the executable must be PREFIX/lib/PKG/EXE.
 
 from __future__ import annotations
 
+import argparse
 import ast
+import json
 import os
 import re
 import shutil
@@ -18,6 +20,8 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
+
+from cartpole_ros.cli import main as cli_main
 
 REPO = Path(__file__).resolve().parent.parent
 PKG = "cartpole_ros"
@@ -491,3 +495,56 @@ def test_share_dir_falls_back_to_the_source_tree(tmp_path):
     # and neither: one error line naming where it looked
     line = _share_dir_in_child(None, bare, sys_prefix=tmp_path / "empty", fails=True)
     assert "cannot find the share directory" in line and str(bare) in line and str(tmp_path / "empty") in line
+
+
+# ----------------------------------------------------------------------------- the cartpole command's imports
+
+_COMMANDS_LOADED = """
+import json, sys
+from cartpole_ros.cli import main as cli
+{call}
+print("LOADED " + json.dumps(sorted(m for m in sys.modules if m.startswith("cartpole_ros.cli.commands."))),
+      file=sys.stderr)
+"""
+
+
+def _commands_loaded(call: str) -> tuple[subprocess.CompletedProcess, list[str]]:
+    """Run ``call`` in a fresh interpreter; its result and the cartpole_ros.cli.commands modules loaded at the end."""
+    proc = subprocess.run([sys.executable, "-c", _COMMANDS_LOADED.format(call=call)], cwd=REPO, env=_child_env(),
+                          capture_output=True, text=True, timeout=300)
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("LOADED ")]
+    assert lines, proc.stderr
+    return proc, json.loads(lines[-1][len("LOADED "):])
+
+
+def test_a_command_imports_its_own_module_only():
+    """`cartpole design --json` imports cartpole_ros.cli.commands.design and no other command's module."""
+    proc, loaded = _commands_loaded("code = cli.main(['design', '--json'])\nassert code == 0, code")
+    assert proc.returncode == 0, proc.stderr
+    assert "K" in json.loads(proc.stdout)
+    assert loaded == ["cartpole_ros.cli.commands.design"], loaded
+    # The check can fail: the parser of every command (what `cartpole` built before) loads all 16.
+    proc, every = _commands_loaded("cli.build_parser()")
+    assert proc.returncode == 0, proc.stderr
+    assert every == sorted(cli_main.module_name(name) for name in cli_main.SUBCOMMANDS) and len(every) == 16, every
+
+
+def _subparsers(parser: argparse.ArgumentParser) -> argparse._SubParsersAction:
+    return next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+
+
+def test_the_help_table_is_each_commands_own_help():
+    """main.COMMANDS (what `cartpole --help` lists without importing the commands) is, in order, the help
+    line each command's module registers."""
+    registered = [(a.dest, a.help) for a in _subparsers(cli_main.build_parser())._choices_actions]
+    assert registered == list(cli_main.COMMANDS.items())
+
+
+def test_the_one_command_parser_prints_what_the_full_parser_prints():
+    """`cartpole --help` and `cartpole X --help` for every X: the same text from the parser that imports X only
+    as from the parser of every command."""
+    full = cli_main.build_parser()
+    assert cli_main.command_parser(["design"]).format_help() == full.format_help()
+    for name in cli_main.SUBCOMMANDS:
+        one = _subparsers(cli_main.command_parser([name, "--help"])).choices[name]
+        assert one.format_help() == _subparsers(full).choices[name].format_help(), name
