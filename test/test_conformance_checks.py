@@ -8,6 +8,9 @@ import math
 import pytest
 
 from cartpole_ros.tools.conformance import checks as C
+from cartpole_ros.tools.conformance.declared import Declared
+from cartpole_ros.tools.conformance.pulses import fit_acceleration
+from cartpole_ros.tools.conformance.record import Phase, Readback, Record, Sample
 from cartpole_ros.core.rig import RigParams
 
 RIG = RigParams()
@@ -16,15 +19,15 @@ T0 = 1_700_000_000 * 10**9
 
 
 def declared():
-    return C.Declared(500.0, 0.05, 12.0, RIG.x_resolution, RIG.theta_resolution, 1.5)
+    return Declared(500.0, 0.05, 12.0, RIG.x_resolution, RIG.theta_resolution, 1.5)
 
 
 def record(n=500, age=300_000, volts=lambda k: 0.25, x=lambda k: 0.0, stamp=lambda k: T0 + k * P):
-    rec = C.Record(declared())
+    rec = Record(declared())
     for k in range(n):
         s = stamp(k)
-        rec.samples.append(C.Sample(s, T0 + k * P + age, x(k), 0.0, ("cart", "pendulum")))
-        rec.readbacks.append(C.Readback(s, T0 + k * P + age, volts(k)))
+        rec.samples.append(Sample(s, T0 + k * P + age, x(k), 0.0, ("cart", "pendulum")))
+        rec.readbacks.append(Readback(s, T0 + k * P + age, volts(k)))
     return rec
 
 
@@ -76,7 +79,7 @@ def test_resolution_grid():
 
 
 def _phase(rec, name, k0, k1, **info):
-    rec.phases[name] = C.Phase(name, T0 + k0 * P, T0 + k1 * P + 400_000, info)
+    rec.phases[name] = Phase(name, T0 + k0 * P, T0 + k1 * P + 400_000, info)
 
 
 @pytest.mark.parametrize("bad,passed", [(0.25, True), (0.0, True), (0.75, False), (math.nan, False)])
@@ -93,7 +96,7 @@ def test_watchdog_from_the_last_commands_first_readback():
         return lambda k: 0.25 if k < 100 else 0.5 if k < 100 + cut else 0.0
     for cut, ok in ((26, True), (29, True), (30, False), (10_000, False)):  # held (cut-1)*2 ms
         rec = record(volts=volts(cut))
-        rec.phases["last_value"] = C.Phase("last_value", T0 + 99 * P, T0 + 99 * P, {})
+        rec.phases["last_value"] = Phase("last_value", T0 + 99 * P, T0 + 99 * P, {})
         _phase(rec, "watchdog", 99, 499, base=0.5, last_command_ns=T0 + 99 * P)
         # limit = 50 ms + 2 ms + 5 ms = 57 ms = 28.5 periods
         assert C.check_watchdog(rec, th).passed is ok, (cut, C.check_watchdog(rec, th).figure)
@@ -128,7 +131,7 @@ def test_sign_from_the_fitted_acceleration():
         return rec
     assert C.check_sign_convention(build(+1)).passed
     assert not C.check_sign_convention(build(-1)).passed
-    assert C.fit_acceleration([0, 1, 2, 3, 4, 5], [0.5 * 0.3 * t * t for t in range(6)]) == pytest.approx(0.3)
+    assert fit_acceleration([0, 1, 2, 3, 4, 5], [0.5 * 0.3 * t * t for t in range(6)]) == pytest.approx(0.3)
 
 
 def _sign_record(sign, n_a, n_b, n_c, lag=2, dropout=()):

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cartpole_ros.tools.conformance import checks as C
+from cartpole_ros.tools.conformance import declared as C
 from cartpole_ros.core.rig import RigParams
 
 RIG = RigParams()

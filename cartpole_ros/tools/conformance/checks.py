@@ -28,15 +28,12 @@ measured figure.  Check names are stable (tests and docs refer to them)::
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from cartpole_ros.ros import topics
-from cartpole_ros.core.errors import CartpoleError
-
-
-class ConformanceError(CartpoleError):
-    """The suite cannot run against this driver (not found, two commanders, unusable declared parameters):
-    the message names what is missing or wrong."""
+from cartpole_ros.tools.conformance.pulses import (SIGN_MIN_SAMPLES, SIGN_MIN_SPAN_S, SIGN_PHASES, fit_acceleration,
+                                                   pulse_run, run_span_s)
+from cartpole_ros.tools.conformance.record import Readback, Record
 
 
 CHECKS = ("topics_types", "qos", "stamps_monotonic", "stamps_clock", "rate_jitter", "resolution_grid",
@@ -47,92 +44,6 @@ CHECKS = ("topics_types", "qos", "stamps_monotonic", "stamps_clock", "rate_jitte
 REQUIRED_DIAGNOSTIC_KEYS = ("samples", "commands_applied", "refused_nonfinite", "refused_malformed",
                             "refused_stale", "refused_future", "watchdog_trips", "applied_voltage_v",
                             "end_stop_hits")
-
-
-@dataclass
-class Declared:
-    """What the driver declares (its parameters): the suite holds it to these."""
-
-    sample_rate_hz: float
-    command_timeout_s: float
-    voltage_limit_v: float
-    x_resolution_m: float
-    theta_resolution_rad: float
-    rail_half_length_m: float
-    source: str = "parameters"
-
-
-# The parameters the suite reads from the driver (GetParameters on its node), and how it reads them.
-DECLARED_PARAMETERS = ("sensor_rate_hz", "command_timeout_s", "rig.voltage_limit", "rig.r_1", "rig.encoder_counts_cart",
-                       "rig.encoder_counts_pendulum", "rig.rail_half_length", "rig.cart_encoder_pinion_radius",
-                       "rig.cart_encoder_counts_per_metre")
-# The cart encoder's forms (cartpole_ros/core/rig.py): optional, 0 / 0.0 = "not given" (the nodes' marker,
-# docs/interfaces.md), and exactly one form may be given.
-_CART_ENCODER_OPTIONAL = ("rig.encoder_counts_cart", "rig.cart_encoder_pinion_radius",
-                          "rig.cart_encoder_counts_per_metre")
-# What the suite can judge: its phases last a few timeouts and a few dozen periods, so a rate or timeout
-# outside these would make it wait for hours (or divide by nothing); a driver declaring one is refused.
-_RANGES = {"sensor_rate_hz": (1.0, 1e5, "Hz"), "command_timeout_s": (1e-4, 10.0, "s"),
-           "rig.voltage_limit": (1e-3, 1e6, "V")}
-
-
-def _number(name: str, value, source: str, *, optional: bool = False):
-    """``value`` as a finite positive float, None when an optional parameter is not given.  One-line
-    ConformanceError naming the parameter otherwise."""
-    if value is None:
-        if optional:
-            return None
-        raise ConformanceError(f"{source}: parameter {name} is not declared or has no value (the suite holds the "
-                               f"driver to its declared rate, timeout, limit and resolution)")
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        shown = repr(value)
-        shown = shown if len(shown) <= 40 else shown[:37] + "..."
-        raise ConformanceError(f"{source}: parameter {name} must be a number, got {type(value).__name__} {shown}")
-    if optional and value == 0:
-        return None
-    try:
-        v = float(value)
-    except OverflowError:
-        v = math.inf
-    if not math.isfinite(v) or v <= 0:
-        raise ConformanceError(f"{source}: parameter {name} must be a finite number > 0, got {value!r}")
-    lo_hi = _RANGES.get(name)
-    if lo_hi is not None and not lo_hi[0] <= v <= lo_hi[1]:
-        raise ConformanceError(f"{source}: parameter {name} = {value!r} is outside what the suite can judge "
-                               f"({lo_hi[0]:g}..{lo_hi[1]:g} {lo_hi[2]})")
-    return v
-
-
-def declared_from_parameters(values: dict, source: str) -> "Declared":
-    """The driver's declared figures from its parameter values (``{name: plain Python value or None}``, None =
-    not declared / NOT_SET).  Any value a driver may declare gives either a Declared with finite positive
-    figures or a one-line :class:`ConformanceError` naming the parameter -- never another exception."""
-    got = {name: _number(name, values.get(name), source, optional=name in _CART_ENCODER_OPTIONAL or name == "rig.r_1")
-           for name in DECLARED_PARAMETERS}
-    per_metre, counts = got["rig.cart_encoder_counts_per_metre"], got["rig.encoder_counts_cart"]
-    radius = got["rig.cart_encoder_pinion_radius"]
-    if per_metre is not None and (counts is not None or radius is not None):
-        raise ConformanceError(f"{source}: parameters rig.cart_encoder_counts_per_metre and "
-                               f"rig.{'encoder_counts_cart' if counts is not None else 'cart_encoder_pinion_radius'} "
-                               f"both given: the cart encoder is one of the forms of cartpole_ros/core/rig.py")
-    if per_metre is not None:
-        x_res = 1.0 / per_metre
-    elif counts is not None:
-        radius = radius if radius is not None else got["rig.r_1"]
-        if radius is None:
-            raise ConformanceError(f"{source}: parameter rig.encoder_counts_cart needs rig.cart_encoder_pinion_radius "
-                                   f"or rig.r_1 (> 0) to give the cart resolution in metres")
-        x_res = 2 * math.pi * radius / counts
-    else:
-        raise ConformanceError(f"{source}: no cart encoder declared: parameter rig.encoder_counts_cart (> 0) or "
-                               f"rig.cart_encoder_counts_per_metre (> 0) is needed (0 = not given)")
-    theta_res = 2 * math.pi / got["rig.encoder_counts_pendulum"]
-    if not (math.isfinite(x_res) and x_res > 0 and math.isfinite(theta_res) and theta_res > 0):
-        raise ConformanceError(f"{source}: the declared encoder parameters give no usable resolution "
-                               f"({x_res!r} m, {theta_res!r} rad)")
-    return Declared(sample_rate_hz=got["sensor_rate_hz"], command_timeout_s=got["command_timeout_s"],
-                    voltage_limit_v=got["rig.voltage_limit"], x_resolution_m=x_res, theta_resolution_rad=theta_res,
-                    rail_half_length_m=got["rig.rail_half_length"], source=f"{source} parameters")
 
 
 @dataclass
@@ -170,49 +81,6 @@ class Result:
     def line(self) -> str:
         mark = "PASS" if self.passed else ("skip" if self.passed is None else "FAIL")
         return f"{mark}  {self.name:<22} {self.figure}"
-
-
-@dataclass
-class Sample:
-    stamp_ns: int
-    arrival_ns: int
-    x: float
-    theta: float
-    names: tuple = ()
-    n_position: int = 2
-    n_velocity: int = 0
-    n_effort: int = 0
-
-
-@dataclass
-class Readback:
-    stamp_ns: int
-    arrival_ns: int
-    volts: float
-    names: tuple = ("cart_motor",)
-    n_effort: int = 1
-
-
-@dataclass
-class Phase:
-    name: str
-    start_ns: int  # probe clock
-    end_ns: int
-    info: dict = field(default_factory=dict)
-
-
-@dataclass
-class Record:
-    declared: Declared
-    samples: list = field(default_factory=list)
-    readbacks: list = field(default_factory=list)
-    phases: dict = field(default_factory=dict)
-    graph: dict = field(default_factory=dict)  # topic -> [(node, type, reliability, durability)], 'sub ...' too
-    diagnostics: list = field(default_factory=list)  # (name, hardware_id, level, {key: value})
-    driver_node: str = ""
-    commands: list = field(default_factory=list)  # (publish_ns, stamp_ns, volts, form) the probe sent
-    reset_response: tuple | None = None  # (success, message) or None: no service
-    sign_pulse: bool = False
 
 
 def _pct(values, q):
@@ -440,49 +308,6 @@ def check_watchdog(rec: Record, th: Thresholds) -> Result:
                                   f"+{first_zero * 1e3:.1f} ms after its first readback (timeout "
                                   f"{rec.declared.command_timeout_s * 1e3:g} ms, limit {limit * 1e3:.1f} ms)"
                                   + ("" if measured else "; no readback after the limit"))
-
-
-def fit_acceleration(t, x) -> float:
-    """Least-squares x = a + b t + c t^2; returns 2c (m/s^2)."""
-    import numpy as np
-
-    t = np.asarray(t, float)
-    if len(t) < 5:
-        return math.nan
-    t = t - t[0]
-    c = np.polyfit(t, np.asarray(x, float), 2)[0]
-    return float(2 * c)
-
-
-# Sign pulses +S, -S, +S: each runs until the readback has shown its voltage over at least this span of sample
-# stamps and this many samples in a row (a slow or loaded driver gets the same evidence, it just takes
-# longer), at most SIGN_CAP_S each.  60 ms at 0.5 m/s^2 is ~1 mm of travel: ~6 counts of the paper's cart
-# encoder, enough for a fitted acceleration ~5 sigma from the other sign's (the quantisation noise).
-SIGN_PHASES = ("sign_a", "sign_b", "sign_c")
-SIGN_MIN_SPAN_S = (0.06, 0.12, 0.06)
-SIGN_MIN_SAMPLES = (12, 24, 12)
-SIGN_CAP_S = (0.6, 1.2, 0.6)
-
-
-def pulse_run(samples, readbacks, phase: Phase, volts: float, grace_ns: int = int(0.05e9)) -> list:
-    """The longest run of consecutive samples (arrived during ``phase``, or just after it) whose readback --
-    the voltage the driver says it applied at that sample's latch -- shows ``volts``."""
-    volts_at = {r.stamp_ns: r.volts for r in readbacks}
-    run, best = [], []
-    for smp in samples:
-        if not phase.start_ns <= smp.arrival_ns <= phase.end_ns + grace_ns:
-            continue
-        if abs(volts_at.get(smp.stamp_ns, math.nan) - volts) < 0.1 * abs(volts):
-            run.append(smp)
-            if len(run) > len(best):
-                best = list(run)
-        else:
-            run = []
-    return best
-
-
-def run_span_s(run: list) -> float:
-    return (run[-1].stamp_ns - run[0].stamp_ns) / 1e9 if len(run) > 1 else 0.0
 
 
 def check_sign_convention(rec: Record) -> Result:

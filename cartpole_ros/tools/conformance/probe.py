@@ -16,9 +16,11 @@ import time
 from collections import deque
 
 from cartpole_ros.ros import topics
-from cartpole_ros.tools.conformance.checks import (DECLARED_PARAMETERS, SIGN_CAP_S, SIGN_MIN_SAMPLES, SIGN_MIN_SPAN_S,
-                                      SIGN_PHASES, ConformanceError, Phase, Readback, Record, Sample,
-                                      declared_from_parameters, pulse_run, run_span_s)
+from cartpole_ros.tools.conformance.declared import DECLARED_PARAMETERS, declared_from_parameters
+from cartpole_ros.tools.conformance.errors import ConformanceError
+from cartpole_ros.tools.conformance.pulses import (SIGN_CAP_S, SIGN_MIN_SAMPLES, SIGN_MIN_SPAN_S, SIGN_PHASES, pulse_run,
+                                                   run_span_s)
+from cartpole_ros.tools.conformance.record import Phase, Readback, Record, Sample
 
 __all__ = ["ConformanceError", "Probe"]
 
