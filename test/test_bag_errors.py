@@ -15,7 +15,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from test_bag_support import cli, write_synthetic_bag  # noqa: E402
 
-from cartpole_ros.orchestration.bag.reader import load_series, open_bag  # noqa: E402
+from cartpole_ros.orchestration.bag.reader import open_bag
+from cartpole_ros.orchestration.bag.series import load_series  # noqa: E402
 from cartpole_ros.cli.main import main  # noqa: E402
 from cartpole_ros.orchestration.bag.recover import recover  # noqa: E402
 from cartpole_ros.core.errors import CartpoleError  # noqa: E402

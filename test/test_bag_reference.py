@@ -25,7 +25,8 @@ import pytest
 from rosgraph import PYTHON, REPO
 
 from cartpole_ros.orchestration.bag.analysis import analyze_bag
-from cartpole_ros.orchestration.bag.reader import load_series, open_bag
+from cartpole_ros.orchestration.bag.reader import open_bag
+from cartpole_ros.orchestration.bag.series import load_series
 
 BAG = REPO / "bags" / "demo"
 LOOP = ("/cartpole/joint_states", "/cartpole/true_state", "/cartpole/state_estimate", "/cartpole/voltage_cmd")

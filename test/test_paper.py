@@ -55,7 +55,7 @@ def _by_sample(stamps_ns: np.ndarray, values: np.ndarray, period_ns: int) -> dic
 
 def _check_against_simulate(bag: Path, q1: float, observer: bool, nbar: bool, duration: float) -> int:
     """Every recorded x, theta, u equals simulate() of the same design and scenario; returns n."""
-    from cartpole_ros.orchestration.bag.reader import load_series
+    from cartpole_ros.orchestration.bag.series import load_series
     from cartpole_ros.core.design import design
     from cartpole_ros.core.rig import default_rig_path, load_rig
     from cartpole_ros.core.simulate import simulate

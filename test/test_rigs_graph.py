@@ -77,7 +77,7 @@ def test_lockstep_runs_are_byte_identical(lockstep_runs):
 
 
 def test_lockstep_run_is_the_ideal_quantised_loop_of_the_rig(lockstep_runs):
-    from cartpole_ros.orchestration.bag.reader import load_series
+    from cartpole_ros.orchestration.bag.series import load_series
     from cartpole_ros.core.design import design
     from cartpole_ros.core.rig import load_rig
     from cartpole_ros.core.simulate import simulate, step_reference

@@ -503,7 +503,7 @@ def test_play_view_serves_the_replayed_bag(tmp_path):
     print(f"play --view: client decoded {len(joints)} recorded joint states, {matched} scene frames matched")
     assert len(joints) >= 100 and matched >= 20  # loose: the viewer yields to other load (nice +10)
     # the stamps are the bag's: they lie within the recording
-    from cartpole_ros.orchestration.bag.reader import load_series
+    from cartpole_ros.orchestration.bag.series import load_series
 
     recorded = set(load_series(REPO / "bags" / "demo").joint_states.t_stamp.tolist())
     assert set(joints) <= recorded

@@ -148,7 +148,7 @@ def summary_from_bag(bag: Path, plan: Plan, lockstep: bool, expected_samples: in
     """The run's summary from its recorded bag (module docstring). ``expected_samples``: how many
     samples the run took (lockstep: duration x rate + 1); fewer in the bag is reported, not hidden.
     ``namespace``: the rig's (``--namespace``), whose topics the bag holds."""
-    from cartpole_ros.orchestration.bag.reader import load_series
+    from cartpole_ros.orchestration.bag.series import load_series
 
     series = load_series(bag, namespace or "/")
     ts = series.true_state if series.true_state.t_stamp.size else None

@@ -175,7 +175,7 @@ def _deviation(run: Run, d, duration: float, step: float, t: np.ndarray, x: np.n
 
 def collect(run: Run, bag: Path, d, duration: float, step: float, wall_s: float | None) -> RunResult:
     from cartpole_ros.orchestration.bag.analysis import analyze_bag
-    from cartpole_ros.orchestration.bag.reader import load_series
+    from cartpole_ros.orchestration.bag.series import load_series
 
     series = load_series(bag)
     report = analyze_bag(bag, notify=lambda _text: None, series=series)

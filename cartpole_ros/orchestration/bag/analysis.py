@@ -1,6 +1,6 @@
 """Step-response and loop analysis of a recorded bag (no rclpy): ``cartpole analyze``.
 
-Built on :func:`cartpole_ros.orchestration.bag.reader.load_series` and the pure-numpy
+Built on :func:`cartpole_ros.orchestration.bag.series.load_series` and the pure-numpy
 :mod:`cartpole_ros.orchestration.bag.metrics`.  Conventions (docs/bags.md, "Analyse a bag"):
 
 * **Time base**: ``header.stamp`` (sample time) of the messages, seconds from the
@@ -34,14 +34,14 @@ from typing import Any
 import numpy as np
 
 from cartpole_ros.orchestration.bag import metrics
-from cartpole_ros.orchestration.bag.reader import (
+from cartpole_ros.orchestration.bag.reader import open_bag
+from cartpole_ros.orchestration.bag.series import (
     TOPIC_JOINT_STATES,
     TOPIC_REFERENCE,
     TOPIC_TRUE_STATE,
     TOPIC_VOLTAGE_CMD,
     BagSeries,
     load_series,
-    open_bag,
 )
 from cartpole_ros.core.errors import CartpoleError
 

@@ -33,7 +33,7 @@ from cartpole_ros.orchestration.bag.analysis import (
     reference_schedule,
     voltage_limit,
 )
-from cartpole_ros.orchestration.bag.reader import (
+from cartpole_ros.orchestration.bag.series import (
     TOPIC_STATE_ESTIMATE,
     TOPIC_TRUE_STATE,
     TOPIC_VOLTAGE_CMD,

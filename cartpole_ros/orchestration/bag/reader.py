@@ -1,12 +1,13 @@
 """Open, validate and read rosbag2 bags (no rclpy).
 
-``open_bag(dir)`` checks the bag before anything is read and raises
-:class:`~cartpole_ros.core.errors.CartpoleError` naming the file and the problem for a
+``open_bag(dir)`` checks the bag before anything is read and raises :class:`BagReadError`
+(a :class:`~cartpole_ros.core.errors.CartpoleError`) naming the file and the problem for a
 missing directory, a missing or garbled ``metadata.yaml``, a storage file that
 is truncated, corrupted or was left behind by a killed recorder, and message
 types that are not ROS 2 Jazzy standard types.  Messages come out as
 ``(topic, msgtype, log_time_ns, msg)`` tuples, deserialised with the Jazzy
-typestore; :func:`load_series` turns the cart-pole topics into numpy arrays.
+typestore; :func:`cartpole_ros.orchestration.bag.series.load_series` turns the cart-pole
+topics into numpy arrays.
 """
 
 from __future__ import annotations
@@ -18,25 +19,17 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, NamedTuple
 
-import numpy as np
-import numpy.typing as npt
 import yaml
 from rosbags.interfaces import Connection, ConnectionExtRosbag2, Qos
 from rosbags.rosbag2 import Reader, ReaderError
 from rosbags.typesys.store import Typestore
 
-from cartpole_ros.ros import topics
 from cartpole_ros.orchestration.bag.format import STORAGE_SUFFIXES, jazzy_typestore, one_line
 from cartpole_ros.core.errors import CartpoleError
 
-# The topic contract (docs/interfaces.md), defined once in cartpole_ros.ros.topics; the bag
-# modules' names for it.
-TOPIC_JOINT_STATES = topics.JOINT_STATES
-TOPIC_VOLTAGE_CMD = topics.VOLTAGE_CMD
-TOPIC_STATE_ESTIMATE = topics.STATE_ESTIMATE
-TOPIC_TRUE_STATE = topics.TRUE_STATE
-TOPIC_REFERENCE = topics.REFERENCE
 
+class BagReadError(CartpoleError):
+    """A bag that cannot be read as asked: the message names the bag's file (or directory) and the problem."""
 
 
 class BagMessage(NamedTuple):
@@ -86,8 +79,8 @@ class BagInfo:
         return max(0, self.end_ns - self.start_ns)
 
 
-def _metadata_problem(meta: Path, what: str) -> CartpoleError:
-    return CartpoleError(f"{meta}: {what}")
+def _metadata_problem(meta: Path, what: str) -> BagReadError:
+    return BagReadError(f"{meta}: {what}")
 
 
 def storage_files(bagdir: Path) -> list[Path]:
@@ -116,11 +109,11 @@ def _precheck(bagdir: Path) -> None:
         raise _metadata_problem(meta, "missing: this is not a rosbag2 bag directory")
     for path in files:
         if path.stat().st_size == 0:
-            raise CartpoleError(f"{path}: storage file is empty")
+            raise BagReadError(f"{path}: storage file is empty")
         for leftover in ("-journal", "-wal"):
             side = path.with_name(path.name + leftover)
             if side.exists():
-                raise CartpoleError(
+                raise BagReadError(
                     f"{path}: SQLite {leftover[1:]} file {side.name} left behind (the recording "
                     f"was not closed cleanly); salvage it with `cartpole record --recover {bagdir}`"
                 )
@@ -140,7 +133,7 @@ _METADATA_ERRORS = (
 )
 
 
-def _metadata_error(bagdir: Path, text: str) -> CartpoleError | None:
+def _metadata_error(bagdir: Path, text: str) -> BagReadError | None:
     """Our one line for a rosbags error about metadata.yaml; ``None`` if it is not one."""
     for pattern, words in _METADATA_ERRORS:
         m = pattern.fullmatch(text.strip())
@@ -169,9 +162,9 @@ class BagReader:
     ) -> None:
         self.path = Path(bagdir)
         if not self.path.exists():
-            raise CartpoleError(f"{self.path}: no such bag directory")
+            raise BagReadError(f"{self.path}: no such bag directory")
         if not self.path.is_dir():
-            raise CartpoleError(
+            raise BagReadError(
                 f"{self.path}: not a directory (a rosbag2 bag is a directory with metadata.yaml)"
             )
         _precheck(self.path)
@@ -216,7 +209,7 @@ class BagReader:
             self._reader.close()
 
     # -- validation ------------------------------------------------------
-    def _storage_error(self, what: str, exc: BaseException) -> CartpoleError:
+    def _storage_error(self, what: str, exc: BaseException) -> BagReadError:
         detail = one_line(exc) or type(exc).__name__
         for path in sorted(self.path.iterdir(), key=lambda p: -len(str(p))):
             detail = detail.replace(f"Cannot open database {path}: ", "").replace(str(path), path.name)
@@ -228,7 +221,7 @@ class BagReader:
             )
         else:
             hint = "the file is corrupted or truncated"
-        return CartpoleError(f"{self._where}: {what}: {hint} ({detail})")
+        return BagReadError(f"{self._where}: {what}: {hint} ({detail})")
 
     def _make_info(self, meta: dict[str, Any], files: tuple[Path, ...]) -> BagInfo:
         topics: dict[str, TopicInfo] = {}
@@ -238,7 +231,7 @@ class BagReader:
             if conn.topic in topics:
                 old = topics[conn.topic]
                 if old.msgtype != conn.msgtype:
-                    raise CartpoleError(
+                    raise BagReadError(
                         f"{self.path / 'metadata.yaml'}: topic {conn.topic} is listed with two "
                         f"types, {old.msgtype} and {conn.msgtype}"
                     )
@@ -268,7 +261,7 @@ class BagReader:
         missing = [t for t in wanted if t not in self.info.topics]
         if missing:
             have = ", ".join(sorted(self.info.topics)) or "none"
-            raise CartpoleError(
+            raise BagReadError(
                 f"{self.path}: no topic {', '.join(missing)} in this bag (it has: {have})"
             )
         return wanted
@@ -277,7 +270,7 @@ class BagReader:
         for name in self.topics:
             msgtype = self.info.topics[name].msgtype
             if msgtype not in self._typestore.types:
-                raise CartpoleError(
+                raise BagReadError(
                     f"{self.path}: topic {name} has message type {msgtype!r}, which is not a "
                     "ROS 2 Jazzy standard message type (unknown type)"
                 )
@@ -286,7 +279,7 @@ class BagReader:
         names = self.topics if topics is None else tuple(topics)
         unknown = [t for t in names if t not in self.topics]
         if unknown:
-            raise CartpoleError(f"{self.path}: topic {', '.join(unknown)} was not opened")
+            raise BagReadError(f"{self.path}: topic {', '.join(unknown)} was not opened")
         wanted = set(names)
         return [c for c in self._reader.connections if c.topic in wanted]
 
@@ -316,7 +309,7 @@ class BagReader:
             try:
                 msg = self._typestore.deserialize_cdr(raw.data, raw.msgtype)
             except Exception as exc:
-                raise CartpoleError(
+                raise BagReadError(
                     f"{self._where}: message {index} (topic {raw.topic}, log time "
                     f"{raw.log_time_ns} ns) is not a valid {raw.msgtype}: {one_line(exc)} "
                     "(corrupted bag?)"
@@ -335,7 +328,7 @@ class BagReader:
         for topic, n in counts.items():
             listed = self.info.topics[topic].count
             if n != listed:
-                raise CartpoleError(
+                raise BagReadError(
                     f"{self._where}: metadata.yaml lists {listed} messages on {topic} but the "
                     f"storage file holds {n} (truncated or corrupted?)"
                 )
@@ -353,197 +346,3 @@ def iter_messages(bagdir: Path | str, topics: Iterable[str] | None = None) -> It
     """``(topic, msgtype, log_time_ns, msg)`` for every message (or those of ``topics``)."""
     with open_bag(bagdir, topics) as bag:
         yield from bag.messages()
-
-
-# --------------------------------------------------------------------------
-# Series: the cart-pole topics as numpy arrays
-# --------------------------------------------------------------------------
-
-IntArray = npt.NDArray[np.int64]
-FloatArray = npt.NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class JointSeries:
-    """/cartpole/joint_states: the encoder readings."""
-
-    t_log: IntArray  # receive (log) time, ns since the epoch
-    t_stamp: IntArray  # header.stamp = sample time, ns
-    x: FloatArray  # cart position, m
-    theta: FloatArray  # pendulum angle, rad
-
-
-@dataclass(frozen=True)
-class VoltageSeries:
-    """/cartpole/voltage_cmd: the controller output."""
-
-    t_log: IntArray
-    t_stamp: IntArray  # stamp of the joint_states sample it answers
-    v: FloatArray  # armature voltage, V
-
-
-@dataclass(frozen=True)
-class StateSeries:
-    """/cartpole/state_estimate or /cartpole/true_state: [x, theta, xdot, thetadot]."""
-
-    t_log: IntArray
-    t_stamp: IntArray
-    states: FloatArray  # shape (N, 4): x, theta, xdot, thetadot
-
-    @property
-    def x(self) -> FloatArray:
-        return self.states[:, 0]
-
-    @property
-    def theta(self) -> FloatArray:
-        return self.states[:, 1]
-
-    @property
-    def xdot(self) -> FloatArray:
-        return self.states[:, 2]
-
-    @property
-    def thetadot(self) -> FloatArray:
-        return self.states[:, 3]
-
-
-@dataclass(frozen=True)
-class ScalarSeries:
-    """/cartpole/reference: std_msgs/Float64 (no header: log time only)."""
-
-    t_log: IntArray
-    value: FloatArray
-
-
-@dataclass(frozen=True)
-class BagSeries:
-    """The cart-pole topics of one bag; a topic absent from the bag gives empty arrays."""
-
-    path: Path
-    start_ns: int  # log time of the bag's first message (a convenient time origin)
-    joint_states: JointSeries
-    voltage_cmd: VoltageSeries
-    state_estimate: StateSeries
-    true_state: StateSeries
-    reference: ScalarSeries
-    present: frozenset[str]  # which of the topics were in the bag
-
-
-_JOINT_TYPE = "sensor_msgs/msg/JointState"
-_FLOAT_TYPE = "std_msgs/msg/Float64"
-_SERIES_TYPES = {
-    TOPIC_JOINT_STATES: _JOINT_TYPE,
-    TOPIC_VOLTAGE_CMD: _JOINT_TYPE,
-    TOPIC_STATE_ESTIMATE: _JOINT_TYPE,
-    TOPIC_TRUE_STATE: _JOINT_TYPE,
-    TOPIC_REFERENCE: _FLOAT_TYPE,
-}
-
-
-def _stamp_ns(msg: Any) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-
-
-class _Columns:
-    """Accumulates rows of one topic; checks joint names and array lengths."""
-
-    def __init__(self, where: str, topic: str, joints: tuple[str, ...], fields: tuple[str, ...]):
-        self.where = where
-        self.topic = topic
-        self.joints = joints
-        self.fields = fields  # JointState arrays to take, e.g. ("position", "velocity")
-        self.t_log: list[int] = []
-        self.t_stamp: list[int] = []
-        self.rows: list[list[float]] = []
-        self._names: list[str] | None = None
-        self._index: list[int] = []
-
-    def add(self, log_ns: int, msg: Any) -> None:
-        names = list(msg.name)
-        if names != self._names:
-            missing = [j for j in self.joints if j not in names]
-            if missing:
-                raise CartpoleError(
-                    f"{self.where}: {self.topic} message {len(self.rows)} has joint names "
-                    f"{names}, missing {missing}"
-                )
-            self._names = names
-            self._index = [names.index(j) for j in self.joints]
-        row: list[float] = []
-        for field in self.fields:
-            values = getattr(msg, field)
-            if len(values) != len(names):
-                raise CartpoleError(
-                    f"{self.where}: {self.topic} message {len(self.rows)} has {len(values)} "
-                    f"{field} values for {len(names)} joint names"
-                )
-            row.extend(float(values[i]) for i in self._index)
-        self.t_log.append(log_ns)
-        self.t_stamp.append(_stamp_ns(msg))
-        self.rows.append(row)
-
-    def arrays(self) -> tuple[IntArray, IntArray, FloatArray]:
-        width = len(self.joints) * len(self.fields)
-        return (
-            np.asarray(self.t_log, dtype=np.int64),
-            np.asarray(self.t_stamp, dtype=np.int64),
-            np.asarray(self.rows, dtype=np.float64).reshape(len(self.rows), width),
-        )
-
-
-def load_series(bagdir: Path | str, namespace: str = "/") -> BagSeries:
-    """Per-topic numpy arrays of the cart-pole topics of a bag (one pass).
-
-    ``namespace``: the rig's namespace in the bag (``cartpole launch --namespace rig2`` records
-    /rig2/cartpole/...); the series and ``present`` keep the default topic names."""
-    recorded = {t: topics.in_namespace(t, namespace) for t in _SERIES_TYPES}  # default -> name in the bag
-    with open_bag(bagdir) as probe:
-        present = [t for t in _SERIES_TYPES if recorded[t] in probe.info.topics]
-        start_ns = probe.info.start_ns
-        for topic in present:
-            have = probe.info.topics[recorded[topic]].msgtype
-            if have != _SERIES_TYPES[topic]:
-                raise CartpoleError(
-                    f"{probe.path}: topic {recorded[topic]} has type {have}, expected {_SERIES_TYPES[topic]}"
-                )
-    where = str(bagdir)
-    joints = _Columns(where, recorded[TOPIC_JOINT_STATES], ("cart", "pendulum"), ("position",))
-    volts = _Columns(where, recorded[TOPIC_VOLTAGE_CMD], ("cart_motor",), ("effort",))
-    est = _Columns(where, recorded[TOPIC_STATE_ESTIMATE], ("cart", "pendulum"), ("position", "velocity"))
-    true = _Columns(where, recorded[TOPIC_TRUE_STATE], ("cart", "pendulum"), ("position", "velocity"))
-    by_topic = {
-        TOPIC_JOINT_STATES: joints,
-        TOPIC_VOLTAGE_CMD: volts,
-        TOPIC_STATE_ESTIMATE: est,
-        TOPIC_TRUE_STATE: true,
-    }
-    ref_t: list[int] = []
-    ref_v: list[float] = []
-    default_name = {recorded[t]: t for t in present}
-    with open_bag(bagdir, [recorded[t] for t in present]) as bag:
-        for name, _msgtype, log_ns, msg in bag.messages():
-            topic = default_name[name]
-            if topic == TOPIC_REFERENCE:
-                ref_t.append(log_ns)
-                ref_v.append(float(msg.data))
-            else:
-                by_topic[topic].add(log_ns, msg)
-
-    jt, js, jv = joints.arrays()
-    vt, vs, vv = volts.arrays()
-    et, es, ev = est.arrays()
-    tt, tsn, tv = true.arrays()
-    # arrays() gives (x, theta, xdot, thetadot) order because fields are position then
-    # velocity and joints are cart then pendulum.
-    return BagSeries(
-        path=Path(bagdir),
-        start_ns=start_ns,
-        joint_states=JointSeries(jt, js, jv[:, 0].copy(), jv[:, 1].copy()),
-        voltage_cmd=VoltageSeries(vt, vs, vv[:, 0].copy()),
-        state_estimate=StateSeries(et, es, ev),
-        true_state=StateSeries(tt, tsn, tv),
-        reference=ScalarSeries(
-            np.asarray(ref_t, dtype=np.int64), np.asarray(ref_v, dtype=np.float64)
-        ),
-        present=frozenset(present),
-    )

@@ -20,14 +20,14 @@ import numpy as np
 
 from cartpole_ros.orchestration.bag.analysis import PARAMS_NAME, STATE_KEYS, node_parameter, rms_by_stamp
 from cartpole_ros.orchestration.bag.format import STORAGE_SUFFIXES
-from cartpole_ros.orchestration.bag.reader import (
+from cartpole_ros.orchestration.bag.reader import open_bag
+from cartpole_ros.orchestration.bag.series import (
     TOPIC_JOINT_STATES,
     TOPIC_STATE_ESTIMATE,
     TOPIC_TRUE_STATE,
     TOPIC_VOLTAGE_CMD,
     BagSeries,
     load_series,
-    open_bag,
 )
 from cartpole_ros.core.errors import CartpoleError
 

@@ -85,7 +85,7 @@ def _samples(t_stamp: np.ndarray, values: np.ndarray, rate_hz: float, n: int, wh
 
 def bag_arrays(bag: Path, rate_hz: float, n: int) -> dict[str, np.ndarray]:
     """Per-sample arrays of a recorded run: t, true x/theta, commanded u, estimated x/theta."""
-    from cartpole_ros.orchestration.bag.reader import load_series
+    from cartpole_ros.orchestration.bag.series import load_series
 
     s = load_series(bag)
     true = _samples(s.true_state.t_stamp, s.true_state.states, rate_hz, n, "/cartpole/true_state", str(bag))

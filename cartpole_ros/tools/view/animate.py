@@ -63,7 +63,7 @@ def frame_times(duration: float, fps: float) -> np.ndarray:
 
 
 def load_run(bagdir: str | os.PathLike, rig: RigParams, reference0: float | None = 0.0) -> RunData:
-    from cartpole_ros.orchestration.bag.reader import load_series
+    from cartpole_ros.orchestration.bag.series import load_series
 
     s = load_series(bagdir)
     js = s.joint_states
