@@ -316,7 +316,7 @@ def test_colcon_installed_cartpole_runs(colcon_install):
     assert proc.returncode == 0, proc.stderr
     assert "usage: cartpole" in proc.stdout
     # it ran the installed copy, and share_dir() finds the installed share directory
-    code = "from cartpole_ros import ament_env as a; print(a.__file__); print(a.share_dir())"
+    code = "from cartpole_ros.core import ament_env as a; print(a.__file__); print(a.share_dir())"
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                           timeout=120, cwd=colcon_install)
     assert proc.returncode == 0, proc.stderr
@@ -386,10 +386,9 @@ def ament_target(exe: str) -> str:
 
 def _fake_source(root: Path, with_config: bool = True) -> Path:
     """A minimal cartpole_ros source tree (package.xml, config/, the package's ament_env) at ROOT."""
-    (root / PKG).mkdir(parents=True)
-    for name in ("__init__.py", "ament_env.py", "errors.py"):
-        if (REPO / PKG / name).is_file():
-            shutil.copy2(REPO / PKG / name, root / PKG / name)
+    (root / PKG / "core").mkdir(parents=True)
+    for name in ("__init__.py", "core/__init__.py", "core/ament_env.py", "core/errors.py"):
+        shutil.copy2(REPO / PKG / name, root / PKG / name)
     shutil.copy2(REPO / "package.xml", root / "package.xml")
     if with_config:
         (root / "config").mkdir()
