@@ -286,7 +286,7 @@ def test_bench_takes_the_rig_of_the_params(isolated):
 
 def test_launch_margin_is_the_controllers():
     from cartpole_ros.orchestration.experiment import DEFAULT_REFERENCE_MARGIN_M
-    from cartpole_ros.ros.nodes.controller_node import controller_params
+    from cartpole_ros.ros.nodes.controller_params import controller_params
 
     spec = next(p for p in controller_params() if p.name == "reference_margin_m")
     assert spec.default == DEFAULT_REFERENCE_MARGIN_M

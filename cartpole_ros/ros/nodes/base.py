@@ -353,11 +353,11 @@ def _fmt(v) -> str:
 
 def all_node_parameter_names() -> set[str]:
     """Every parameter one of the three nodes declares (a name of the shared '/**' section or of
-    another node is not a typo), from the nodes' own declarations: no second list to keep in step
-    (the hand-kept one had lost ``future_tolerance_s``)."""
-    from cartpole_ros.ros.nodes.controller_node import controller_params
-    from cartpole_ros.ros.nodes.observer_node import observer_params
-    from cartpole_ros.ros.nodes.plant_node import plant_params
+    another node is not a typo), from the nodes' own declarations (nodes/<node>_params.py, which import
+    no node module): no second list to keep in step (the hand-kept one had lost ``future_tolerance_s``)."""
+    from cartpole_ros.ros.nodes.controller_params import controller_params
+    from cartpole_ros.ros.nodes.observer_params import observer_params
+    from cartpole_ros.ros.nodes.plant_params import plant_params
 
     specs = [*plant_params(), *observer_params(), *controller_params(), *realtime_params()]
     return {spec.name for spec in specs} | {"executor"}

@@ -12,9 +12,13 @@ Exit status as the single nodes: 0 on SIGINT/SIGTERM, 2 (one line) on bad parame
 
 from __future__ import annotations
 
-import sys
+from cartpole_ros.ros.nodes import early_signals
 
-from cartpole_ros.ros.nodes.common import run
+early_signals.install()  # first: a stop signal during the imports below ends the process quietly
+
+import sys  # noqa: E402 - after the early signal handling, as every import below
+
+from cartpole_ros.ros.nodes.common import run  # noqa: E402
 
 NODES = ("plant", "observer", "controller")
 

@@ -55,7 +55,7 @@ class ShutdownGuard:
 
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, on_signal)
-        from cartpole_ros.ros.nodes import EARLY_SIGNALS
+        from cartpole_ros.ros.nodes.early_signals import EARLY_SIGNALS
 
         for signum in EARLY_SIGNALS:  # came while the node was still importing
             on_signal(signum, None)

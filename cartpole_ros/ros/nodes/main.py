@@ -102,7 +102,12 @@ def start_realtime(nodes) -> None:
 
 def split_args(argv: list[str]) -> tuple[list[str], bool]:
     """(plain arguments other than -h/--help, help asked) of a node's command line
-    (``argv[0]`` excluded; what follows ``--ros-args`` up to ``--`` is ROS's)."""
+    (``argv[0]`` excluded; what follows ``--ros-args`` up to ``--`` is ROS's).
+
+    Not ``rclpy.utilities.remove_ros_args``: that one has rcl parse the ROS arguments in full
+    first, so ``--help`` beside a params file that does not open, an unknown ``--ros-args`` flag
+    or ``--ros-args -h`` raises (RCLInvalidROSArgsError, UnknownROSArgsError) instead of printing
+    the usage or giving run()'s one-line error, and it loads rclpy's C extension for ``--help``."""
     plain_args, help_asked, in_ros = [], False, False
     for tok in argv[1:]:
         if tok == "--ros-args":

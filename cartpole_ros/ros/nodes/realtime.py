@@ -13,7 +13,7 @@ normal-priority recorder and launcher that had asked for them; the loop's
 sample-to-command latency p99 went to 10.7-12.3 ms (1.8-2.4 ms with the sender at
 normal scheduling; docs/reliability.md).  Threads created later inherit the policy;
 the plant's sampling thread then raises itself one priority above the rest
-(plant_node._above_the_loop).  Measured (docs/reliability.md): beside three CPU-bound
+(plant_realtime._above_the_loop).  Measured (docs/reliability.md): beside three CPU-bound
 processes at normal priority the loop keeps its period only this way.
 
 * ``rt_priority`` (integer, default 50, or ``$CARTPOLE_RT_PRIORITY``): 1..99 =
@@ -98,13 +98,15 @@ class System:
     """The system calls (a test replaces them)."""
 
     def thread_ids(self) -> list[int]:
+        import psutil
+
         try:
-            return sorted(int(t) for t in os.listdir("/proc/self/task"))
-        except OSError:
+            return sorted(t.id for t in psutil.Process().threads())
+        except (psutil.Error, OSError):
             return [0]
 
     def thread_name(self, tid: int) -> str:
-        try:
+        try:  # by hand: psutil has no per-thread name
             with open(f"/proc/self/task/{tid}/comm") as f:
                 return f.read().strip()
         except OSError:

@@ -11,7 +11,8 @@ from cartpole_ros.ros.nodes.spin import EXECUTOR_ENV
 def parameter_specs(factory) -> list[Param]:
     """The parameters a node class declares, without creating it: the class's
     ``parameter_specs()`` if it has one, else its module's ``<name>_params()``
-    (``plant_params`` for ``plant_node``), plus what :meth:`NodeMixin.setup_common` adds."""
+    (``plant_params`` for ``plant_node``, which imports it from nodes/plant_params.py), plus what
+    :meth:`NodeMixin.setup_common` adds."""
     specs_fn = getattr(factory, "parameter_specs", None)
     if specs_fn is None:
         module = sys.modules.get(getattr(factory, "__module__", ""), None)

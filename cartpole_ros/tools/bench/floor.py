@@ -63,7 +63,7 @@ EXECUTORS = ("events", "single")
 # answers to the last window samples still count (at least 20 periods).
 DRAIN_MIN_S = 0.2
 SPIN_TIMEOUT_S = 0.05
-LOCKSTEP_RESEND_S = 0.25  # as the graph's plant (nodes/plant_node.LOCKSTEP_RESEND_S)
+LOCKSTEP_RESEND_S = 0.25  # as the graph's plant (nodes/plant_lockstep.LOCKSTEP_RESEND_S)
 
 
 class FloorError(RuntimeError):
