@@ -43,6 +43,7 @@ setup(
         "dask",
         "distributed",
         "pyserial",
+        "psutil",
     ],
     zip_safe=True,
     tests_require=["pytest"],

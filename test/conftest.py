@@ -16,14 +16,13 @@ import os
 import signal
 import time
 import uuid
-from pathlib import Path
 
+import psutil
 import pytest
 
 MARKER = "CARTPOLE_TEST_SESSION"
 _TOKEN = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
 os.environ[MARKER] = _TOKEN
-_NEEDLE = f"{MARKER}={_TOKEN}".encode()
 # Started by pytest's own process (multiprocessing, used by an in-process Dask cluster): it lives as long
 # as pytest does, by design, and is nobody's leftover.
 PYTEST_HELPERS = ("multiprocessing.resource_tracker", "multiprocessing.forkserver")
@@ -33,22 +32,21 @@ def _leftovers() -> list[tuple[int, str]]:
     """(pid, command line) of live processes (not zombies) carrying this session's marker, pytest excluded."""
     found = []
     me = os.getpid()
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == me:
+    for proc in psutil.process_iter():
+        if proc.pid == me:
             continue
         try:
-            if _NEEDLE not in (entry / "environ").read_bytes().split(b"\0"):
+            if proc.environ().get(MARKER) != _TOKEN:
                 continue
-            stat = (entry / "stat").read_text()
-            if stat[stat.rfind(")") + 2] in "ZX":
+            if proc.status() in (psutil.STATUS_ZOMBIE, psutil.STATUS_DEAD):
                 continue
-            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
-        except OSError:  # gone meanwhile, or not ours to read
+            cmd = " ".join(proc.cmdline()).strip()
+            parent = proc.ppid()
+        except psutil.Error:  # gone meanwhile, or not ours to read
             continue
-        parent = int(stat[stat.rfind(")") + 2:].split()[1])
         if parent == me and any(helper in cmd for helper in PYTEST_HELPERS):
             continue
-        found.append((int(entry.name), cmd))
+        found.append((proc.pid, cmd))
     return found
 
 

@@ -6,11 +6,14 @@ import math
 import os
 import signal
 
+import psutil
 import pytest
 
-from cartpole_ros.tools.bench.floor import FloorError, parse_cpu_list, run_floor
+from cartpole_ros.core.cpus import format_cpu_list, parse_cpu_list
+from cartpole_ros.tools.bench.floor import FloorError, run_floor
+from rosgraph import unique_domain_id
 
-DOMAIN_ID = 62  # this file's own ROS_DOMAIN_ID (bench range 60-69)
+DOMAIN_ID = unique_domain_id()  # this file's own ROS_DOMAIN_ID
 
 
 def _gone(pid: int) -> bool:
@@ -46,7 +49,14 @@ def test_floor_ring_measures_and_cleans_up():
     for key in ("floor_p50_ms", "floor_p99_ms", "floor_max_ms"):
         assert math.isfinite(res[key]) and res[key] > 0, (key, res[key])
     assert res["floor_p50_ms"] <= res["floor_p99_ms"] <= res["floor_max_ms"]
-    assert 0.0 <= res["floor_missed_period_pct"] <= 100.0
+    # Missed periods (the module's doc): samples answered after the next one (overruns) or never (lost),
+    # plus periods the timer skipped, as a share of all periods of the window -- and the window's periods
+    # are its length at the rate, counted here from the window the plant reports (3 s asked for).
+    sent, lost, overruns, skipped = (res[f"floor_{k}"] for k in ("sent", "lost", "overruns", "skipped"))
+    periods = sent + skipped
+    assert res["floor_window_s"] >= 3.0 and abs(periods - res["floor_window_s"] * 200) <= 1, (periods, res)
+    assert res["floor_samples"] == sent - lost and 0 <= overruns <= sent - lost, res
+    assert res["floor_missed_period_pct"] == pytest.approx(100.0 * (lost + overruns + skipped) / periods), res
     assert set(res["floor_cpu_pct"]) == {"plant", "observer", "controller"}
     assert all(math.isfinite(v) and v >= 0 for v in res["floor_cpu_pct"].values())
     assert set(seen) == {"plant", "observer", "controller"}
@@ -73,14 +83,8 @@ def test_lockstep_floor_runs_back_to_back_and_cleans_up():
 
 
 def _allowed_cpus(pid: int) -> set[str]:
-    """Cpus_allowed_list of every thread of pid (DDS threads included)."""
-    lists = set()
-    for tid in os.listdir(f"/proc/{pid}/task"):
-        with open(f"/proc/{pid}/task/{tid}/status") as fh:
-            for line in fh:
-                if line.startswith("Cpus_allowed_list:"):
-                    lists.add(line.split(":", 1)[1].strip())
-    return lists
+    """The CPU list ('0', '0,1') each thread of pid may run on (DDS threads included)."""
+    return {format_cpu_list(os.sched_getaffinity(t.id)) for t in psutil.Process(pid).threads()}
 
 
 @pytest.mark.slow

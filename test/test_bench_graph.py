@@ -14,11 +14,12 @@ import signal
 import subprocess
 import sys
 
+import psutil
 import pytest
 
-from rosgraph import REPO
+from rosgraph import REPO, unique_domain_id
 
-DOMAIN_ID = 65  # this file's own ROS_DOMAIN_ID (bench range 60-69)
+DOMAIN_ID = unique_domain_id()  # this file's own ROS_DOMAIN_ID
 
 REQUIRED = ("rate_hz", "floor_p50_ms", "floor_p99_ms", "graph_p50_ms", "graph_p99_ms", "p99_ratio",
             "missed_period_pct", "lockstep_rtf_200hz", "cpu_pct", "core_step_us")
@@ -34,28 +35,24 @@ def _finite(v) -> bool:
 
 def _alive(pid: int) -> bool:
     try:
-        with open(f"/proc/{pid}/stat") as fh:
-            state = fh.read().rsplit(")", 1)[1].split()[0]
-    except OSError:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.Error:
         return False
-    return state != "Z"
 
 
 def _processes_on_domain(domain: int) -> list[str]:
     """Command lines of live processes of this repo that run on ``domain``."""
     found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit() or int(entry) == os.getpid():
+    for p in psutil.process_iter():
+        if p.pid == os.getpid():
             continue
         try:
-            with open(f"/proc/{entry}/environ", "rb") as fh:
-                env = fh.read().split(b"\0")
-            with open(f"/proc/{entry}/cmdline", "rb") as fh:
-                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
+            env = p.environ()
+            cmd = " ".join(p.cmdline())
+        except psutil.Error:
             continue
-        if f"ROS_DOMAIN_ID={domain}".encode() in env and "cartpole_ros" in cmd and _alive(int(entry)):
-            found.append(f"{entry}: {cmd}")
+        if env.get("ROS_DOMAIN_ID") == str(domain) and "cartpole_ros" in cmd and _alive(p.pid):
+            found.append(f"{p.pid}: {cmd}")
     return found
 
 
@@ -97,9 +94,19 @@ def test_bench_json_has_every_key_and_cleans_up():
     assert res["graph_p50_ms"] <= res["graph_p99_ms"] <= res["graph_max_ms"]
     assert res["floor_p50_ms"] <= res["floor_p99_ms"] <= res["floor_max_ms"]
     assert res["p99_ratio"] == pytest.approx(res["graph_p99_ms"] / res["floor_p99_ms"])
-    assert 0.0 <= res["missed_period_pct"] <= 100.0
     assert res["graph_samples"] > 0 and res["lockstep_rtf_200hz"] > 0
     assert res["per_run"] and len(res["per_run"]) == 1
+    # Missed periods (bench.graph's doc): samples answered after the next one was taken (overruns),
+    # never or refused (lost), plus timer periods the plant skipped, over all periods of the window; the
+    # window's periods are what was answered, lost or skipped, and the window spans the 3 s asked for
+    # at 200 Hz (it ends at the first sample 3 s after its start; a second more only if the plant
+    # stalled at its very end).
+    run = res["per_run"][0]
+    answered, lost, overruns, skipped = (run[f"graph_{k}"] for k in ("samples", "lost", "overruns", "skipped"))
+    periods = answered + lost + skipped
+    assert 3 * 200 - 1 <= periods <= 4 * 200 and 0 <= overruns <= answered, run
+    assert run["missed_period_pct"] == pytest.approx(100.0 * (lost + overruns + skipped) / periods), run
+    assert res["missed_period_pct"] == run["missed_period_pct"]  # one run: its figure is the result
     # Nothing left behind: every process the benchmark started is gone, nothing runs on its domain.
     assert len(res["pids"]) >= 3 + 3 + 2 * 3 + 2
     assert [pid for pid in res["pids"] if _alive(pid)] == []

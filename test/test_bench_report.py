@@ -3,16 +3,17 @@
 The report's met / not-met column is decided from the figures against the issue's bounds,
 checked here on hand-made figures on both sides of each bound; the profile's stages are
 differences of the noted times, checked on a hand-made timeline; the load processes really
-burn CPU (read from /proc, not from the code) and are gone afterwards.
+burn CPU (read with psutil, not from the code) and are gone afterwards.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import subprocess
 import sys
 import time
+
+import psutil
 
 from rosgraph import REPO
 
@@ -80,22 +81,29 @@ def test_profile_stages_are_the_differences_of_the_noted_times():
     assert st["plant_step"]["n"] == 90
 
 
-def _cpu_ticks(pid: int) -> int:
-    with open(f"/proc/{pid}/stat") as fh:
-        fields = fh.read().rsplit(")", 1)[1].split()
-    return int(fields[11]) + int(fields[12])
+def _cpu_s(pid: int) -> float:
+    t = psutil.Process(pid).cpu_times()
+    return t.user + t.system
+
+
+def _gone(pid: int) -> bool:
+    """Exited (a zombie not yet reaped counts as gone)."""
+    try:
+        return psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return True
 
 
 def test_load_processes_burn_cpu_and_are_gone_after():
     with CpuLoad(2) as load:
         pids = load.pids
         assert len(pids) == 2
-        t0 = [_cpu_ticks(p) for p in pids]
+        t0 = [_cpu_s(p) for p in pids]
         time.sleep(1.0)
-        used = [(_cpu_ticks(p) - a) / os.sysconf("SC_CLK_TCK") for p, a in zip(pids, t0)]
+        used = [_cpu_s(p) - a for p, a in zip(pids, t0)]
     assert all(u > 0.02 for u in used), used  # CPU-bound: a sleeping process uses ~0 (a shared machine gives it less than a core)
     for p in pids:
-        assert not os.path.exists(f"/proc/{p}") or open(f"/proc/{p}/stat").read().split(")")[1].split()[0] == "Z"
+        assert _gone(p)
 
 
 def test_bench_refuses_bad_load_and_report_paths(tmp_path):

@@ -7,6 +7,8 @@ import signal
 import subprocess
 import sys
 
+import psutil
+
 from rosgraph import wait_until
 
 from cartpole_ros.orchestration.process_group import end_group
@@ -18,12 +20,10 @@ LEADER = ("import signal, subprocess, sys, time; signal.signal(signal.SIGINT, si
 
 
 def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+    try:  # a zombie is gone for our purpose
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
         return False
-    with open(f"/proc/{pid}/stat") as fh:  # a zombie is gone for our purpose
-        return fh.read().split(") ", 1)[1][0] != "Z"
 
 
 def test_end_group_escalates_and_reaps_the_group():

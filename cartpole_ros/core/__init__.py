@@ -7,6 +7,6 @@ every module is tested in milliseconds (``lint-imports`` holds it to that).
 - ``model``, ``design``: Eqs. (22)-(23) and (35), linearisation, LQR, N̄, observer poles
 - ``observer``, ``controller``, ``plant``, ``simulate``, ``offline``: the loop's pieces and the ideal loop
 - ``rig_interface``, ``sim_rig``: the one interface every rig sits behind, and the simulated rig
-- ``stamps``, ``statistics``, ``numbers``: input checks and small numerical helpers
+- ``stamps``, ``statistics``, ``numbers``, ``cpus``: input checks, small numerical helpers, CPU lists
 - ``errors``, ``paths``, ``ament_env``: the error class, configuration files, the ament layout
 """

@@ -30,6 +30,8 @@ import sys
 import tempfile
 import time
 
+from cartpole_ros.core.cpus import format_cpu_list, parse_cpu_list
+
 DEFAULT_DOMAIN_ID = 64
 LOCKSTEP_RATES = (200.0, 500.0)
 # Targets of issue 5 item 4.
@@ -100,7 +102,7 @@ def register(sub) -> None:
 
 def machine_info() -> dict:
     model = None
-    try:
+    try:  # by hand: psutil has no CPU model name
         with open("/proc/cpuinfo") as fh:
             for line in fh:
                 if line.startswith("model name"):
@@ -176,14 +178,10 @@ def _median_tree(runs: list[dict], template: dict):
 
 def resolve_cpus(text: str | None, rate_hz: float | None = None) -> set[int] | None:
     """--cpu-affinity: LIST / 'auto' / 'none'; None -> the launcher's default pinning (for ``rate_hz``)."""
-    from cartpole_ros.tools.bench.floor import parse_cpu_list
     from cartpole_ros.core.errors import CartpoleError
 
     if text is None:
-        try:
-            from cartpole_ros.orchestration.launch import DEFAULT_CPU_AFFINITY as text
-        except ImportError:
-            text = None
+        from cartpole_ros.orchestration.launch import DEFAULT_CPU_AFFINITY as text
     if text is None or text.strip().lower() in ("", "none", "off"):
         return None
     allowed = os.sched_getaffinity(0)
@@ -229,10 +227,11 @@ def _rig(args):
 def one_run(args, domain_id: int, executor: str, workdir: str, cpus: set[int] | None) -> dict:
     from cartpole_ros.tools.bench.core import measure
     from cartpole_ros.tools.bench.floor import run_floor
-    from cartpole_ros.tools.bench.graph import LoadSampler, run_graph, wait_idle
+    from cartpole_ros.tools.bench.graph import run_graph
+    from cartpole_ros.tools.bench.machine import LoadSampler, wait_idle
     from cartpole_ros.tools.bench.lockstep import run_lockstep
 
-    pin = ",".join(str(c) for c in sorted(cpus)) if cpus else None
+    pin = format_cpu_list(cpus) or None
     r: dict = {"load_average_start": list(os.getloadavg())}
     waits = []
 
@@ -420,7 +419,7 @@ def _report(args, domain_id: int, executor: str, cpus) -> int:
     argv = sys.argv[sys.argv.index("bench") + 1:] if "bench" in sys.argv else []
     opts = ReportOptions(output=out, seconds=args.seconds, load=2 if args.load is None else args.load,
                          lockstep_seconds=args.lockstep_seconds, executor=executor,
-                         cpu_affinity=",".join(str(c) for c in sorted(cpus)) if cpus else None,
+                         cpu_affinity=format_cpu_list(cpus) or None,
                          domain_id=domain_id, warmup_s=args.warmup,
                          command=shlex.join(["cartpole", "bench", *argv]),
                          log=lambda text: print(f"cartpole bench: {text}", file=sys.stderr, flush=True))
@@ -461,7 +460,7 @@ def _bench(args, domain_id: int, executor: str, cpus) -> int:
         if vals:
             spread[key] = {"min": min(vals), "median": statistics.median(vals), "max": max(vals)}
     res = {"rate_hz": float(args.rate), "seconds": float(args.seconds), "runs": args.runs,
-           "executor": executor, "cpu_affinity": ",".join(str(c) for c in sorted(cpus)) if cpus else None,
+           "executor": executor, "cpu_affinity": format_cpu_list(cpus) or None,
            "domain_id": domain_id, "load": args.load or 0}
     res.update(med)
     res["load_average"] = load0

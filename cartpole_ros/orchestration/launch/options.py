@@ -11,6 +11,7 @@ import os
 from dataclasses import dataclass
 from typing import Iterable
 
+from cartpole_ros.core.cpus import format_cpu_list, parse_cpu_list
 from cartpole_ros.orchestration.launch.errors import LaunchError  # noqa: F401 (raised here; its home is errors.py)
 
 NODES = ("plant", "observer", "controller")  # the loop, in graph order
@@ -112,17 +113,8 @@ def parse_cpu_affinity(text: str | Iterable[int] | None, rate_hz: float | None =
         return None
     if isinstance(text, str) and text.strip().lower() == "auto":
         return auto_cpus(rate_hz)
-    cpus: set[int] = set()
     try:
-        if isinstance(text, str):
-            for part in text.split(","):
-                lo, sep, hi = part.strip().partition("-")
-                lo_i, hi_i = int(lo), int(hi) if sep else int(lo)
-                if hi_i < lo_i or lo_i < 0:
-                    raise ValueError
-                cpus.update(range(lo_i, hi_i + 1))
-        else:
-            cpus = {int(c) for c in text}
+        cpus = parse_cpu_list(text) if isinstance(text, str) else {int(c) for c in text}
     except ValueError:
         raise LaunchError(f"--cpu-affinity: bad CPU list {text!r} (e.g. 0 or 0,1 or 0-1)") from None
     available = os.sched_getaffinity(0)
@@ -144,8 +136,7 @@ def format_param(value) -> str:
     return str(value)
 
 
-def cpus_text(cpus: set[int] | None) -> str:
-    return ",".join(str(c) for c in sorted(cpus or ()))
+cpus_text = format_cpu_list  # {1, 0} -> '0,1' (the launcher's log lines)
 
 
 @dataclass(frozen=True)

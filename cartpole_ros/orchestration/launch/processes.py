@@ -23,7 +23,11 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
+import psutil
+
 from cartpole_ros.orchestration.launch.errors import LaunchError
+from cartpole_ros.orchestration.process_group import stop_groups
+from cartpole_ros.orchestration.procs import signal_mask_has, thread_ids, threads_report
 
 # Exit statuses that count as "stopped cleanly" after the launcher asked a process to stop.
 CLEAN_EXIT = {0, -signal.SIGINT, 128 + signal.SIGINT, -signal.SIGTERM, 128 + signal.SIGTERM}
@@ -125,26 +129,21 @@ def spawn(name: str, role: str, argv: Sequence[str], env: Mapping[str, str], ess
     return Child(name, role, list(argv), proc, essential=essential)
 
 
-def pinned_rig_nodes(proc: str = "/proc") -> dict[int, int]:
+def pinned_rig_nodes() -> dict[int, int]:
     """{CPU: number of processes started by a cartpole launcher (:data:`PARENT_PID_ENV` in their
     environment: the loop nodes of other graphs on this machine) that are pinned to that one CPU}.
 
-    Reads every process this user may read (``/proc/PID/environ``); others are not counted."""
-    marker = f"{PARENT_PID_ENV}=".encode()
+    Reads every process this user may read (its environment); others are not counted."""
     counts: dict[int, int] = {}
-    try:
-        pids = [int(e) for e in os.listdir(proc) if e.isdigit()]
-    except OSError:
-        return counts
-    for pid in pids:
-        if pid == os.getpid():
+    me = os.getpid()
+    for p in psutil.process_iter():
+        if p.pid == me:
             continue
         try:
-            with open(f"{proc}/{pid}/environ", "rb") as f:
-                if not any(v.startswith(marker) for v in f.read().split(b"\0")):
-                    continue
-            cpus = os.sched_getaffinity(pid)
-        except OSError:
+            if PARENT_PID_ENV not in p.environ():
+                continue
+            cpus = p.cpu_affinity()
+        except psutil.Error:
             continue  # gone meanwhile, or another user's
         if len(cpus) == 1:
             (cpu,) = cpus
@@ -160,7 +159,7 @@ def raise_to_fifo(pid: int, priority: int) -> str | None:
     running loop's threads (the nodes' rt_priority, 50), instead of queueing behind a loaded
     machine's normal processes for seconds; the node then sets its own rt_priority on every thread."""
     try:
-        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        tids = thread_ids(pid)
     except OSError as exc:
         return exc.strerror or str(exc)
     done = []
@@ -183,7 +182,7 @@ def raise_to_fifo(pid: int, priority: int) -> str | None:
 def pin_threads(pid: int, cpus: set[int]) -> None:
     """Every thread of process ``pid`` onto ``cpus`` (threads it makes later inherit the mask)."""
     try:
-        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        tids = thread_ids(pid)
     except OSError:
         return
     for tid in tids:
@@ -193,20 +192,9 @@ def pin_threads(pid: int, cpus: set[int]) -> None:
             pass  # a thread that ended meanwhile
 
 
-def _signal_mask_has(pid: int, field: str, sig: int) -> bool:
-    """Signal ``sig`` is in mask ``field`` (``SigBlk:``, ``SigCgt:``) of /proc/PID/status."""
-    try:
-        for line in open(f"/proc/{pid}/status", encoding="ascii"):
-            if line.startswith(field):
-                return bool(int(line.split()[1], 16) & (1 << (sig - 1)))
-    except (OSError, ValueError, IndexError):
-        pass
-    return False
-
-
 def sigint_held(pid: int) -> bool:
     """The process still blocks SIGINT (a node of ours that has not reached its handlers yet)."""
-    return _signal_mask_has(pid, "SigBlk:", signal.SIGINT)
+    return signal_mask_has(pid, "SigBlk:", signal.SIGINT)
 
 
 STACK_DUMP_SIGNAL = signal.SIGUSR1  # faulthandler.register()ed by the recorder: its Python stacks
@@ -214,33 +202,7 @@ STACK_DUMP_SIGNAL = signal.SIGUSR1  # faulthandler.register()ed by the recorder:
 
 def catches(pid: int, sig: int) -> bool:
     """Process ``pid`` has a handler for ``sig``."""
-    return _signal_mask_has(pid, "SigCgt:", sig)
-
-
-def threads_report(pid: int, frames: int = 4) -> list[str]:
-    """One line per thread of ``pid`` -- name, state, kernel wait channel and the top of its kernel
-    stack, all read from /proc -- for a process that will not stop: where it waits is seen from
-    outside, whatever state its own interpreter is in.  (The kernel stack needs root; without it
-    the line has name, state and wait channel.)"""
-    lines = []
-    try:
-        tids = sorted(int(t) for t in os.listdir(f"/proc/{pid}/task"))
-    except OSError as exc:
-        return [f"pid {pid}: {exc.strerror or exc}"]
-    for tid in tids:
-        base = f"/proc/{pid}/task/{tid}"
-        fields = {}
-        for key in ("comm", "wchan", "stat", "stack"):
-            try:
-                with open(f"{base}/{key}", encoding="ascii", errors="replace") as f:
-                    fields[key] = f.read()
-            except OSError:
-                fields[key] = ""
-        state = fields["stat"].rsplit(")", 1)[-1].split()[:1]
-        stack = [ln.split("] ", 1)[-1].split("+", 1)[0] for ln in fields["stack"].splitlines()[:frames]]
-        lines.append(f"thread {tid} {fields['comm'].strip()!r} state {''.join(state) or '?'} "
-                     f"wchan {fields['wchan'].strip() or '-'}" + (f" kernel stack {' < '.join(stack)}" if stack else ""))
-    return lines
+    return signal_mask_has(pid, "SigCgt:", sig)
 
 
 def killpg(pgid: int, sig: int) -> None:
@@ -268,33 +230,30 @@ def stop_children(group: Sequence[Child], grace: float, log: Callable[[str], Non
     ``hurry()`` true (a second Ctrl-C) cuts the grace short.  Returns True when every
     process that was still running exited cleanly (:data:`CLEAN_EXIT`)."""
     running = [c for c in group if not c.exited()]
-    clean = True
-    for c in running:
+    by_proc = {id(c.proc): c for c in running}
+    escalated = []
+
+    def first_signal(proc: subprocess.Popen) -> int:
+        c = by_proc[id(proc)]
         c.stopping = True
         # SIGINT = Ctrl-C for a running node; one still starting (SIGINT held) gets SIGTERM
-        killpg(c.pid, signal.SIGTERM if sigint_held(c.pid) else signal.SIGINT)
-    deadline = time.monotonic() + grace
-    for sig, wait_s in ((None, None), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-        if sig is not None:
-            left = [c for c in running if not c.exited()]
-            if not left:
-                break
-            for c in left:
-                if sig == signal.SIGKILL:  # say where it is stuck before it is gone
-                    for line in threads_report(c.pid):
-                        log(f"{c.name} {line}")
-                    if catches(c.pid, STACK_DUMP_SIGNAL):
-                        os.kill(c.pid, STACK_DUMP_SIGNAL)
-                        time.sleep(0.5)  # its Python stacks reach its log
-                log(f"{c.name} did not exit after SIG{'INT' if sig == signal.SIGTERM else 'TERM'}: "
-                    f"sending {signal.Signals(sig).name}")
-                killpg(c.pid, sig)
-                clean = False
-            deadline = time.monotonic() + wait_s
-        while time.monotonic() < deadline and any(not c.exited() for c in running):
-            if sig is None and hurry():
-                break  # a second signal while stopping: no more grace
-            time.sleep(0.02)
+        return signal.SIGTERM if sigint_held(c.pid) else signal.SIGINT
+
+    def on_escalate(proc: subprocess.Popen, sig: int) -> None:
+        c = by_proc[id(proc)]
+        if sig == signal.SIGKILL:  # say where it is stuck before it is gone
+            for line in threads_report(c.pid):
+                log(f"{c.name} {line}")
+            if catches(c.pid, STACK_DUMP_SIGNAL):
+                os.kill(c.pid, STACK_DUMP_SIGNAL)
+                time.sleep(0.5)  # its Python stacks reach its log
+        log(f"{c.name} did not exit after SIG{'INT' if sig == signal.SIGTERM else 'TERM'}: "
+            f"sending {signal.Signals(sig).name}")
+        escalated.append(c)
+
+    stop_groups([c.proc for c in running], ((first_signal, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)),
+                on_escalate=on_escalate, hurry=hurry, kill_leftovers=False)  # the launcher kills the groups last
+    clean = not escalated
     for c in running:
         try:
             c.returncode = c.proc.wait(timeout=1.0)

@@ -18,9 +18,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
+
+from cartpole_ros.orchestration.process_group import stop_groups
 
 KINDS = ("param_get", "param_dump", "node_info", "echo_once", "hz")
 DISCOVERY_S = 1.0  # the CLI without a daemon spins about this long before it answers
@@ -146,13 +149,9 @@ def run(seconds: float, every: float, kinds=KINDS, log=None) -> dict:
             except subprocess.TimeoutExpired:
                 pass
     finally:
+        stop_groups(procs, ((signal.SIGKILL, 5.0),), kill_leftovers=False)
         for p in procs:
-            if p.poll() is None:
-                try:
-                    os.killpg(p.pid, 9)
-                except ProcessLookupError:
-                    pass
-                p.wait()
+            p.wait()
     return {"clients": started, "answered": done.count(0), "gave_up": len(done) - done.count(0),
             "unfinished": started - len(done), "seconds": seconds, "every_s": every,
             "by_kind": {k: {"started": v[0], "answered": v[1]} for k, v in by_kind.items()}}

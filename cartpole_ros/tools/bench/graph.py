@@ -18,7 +18,7 @@ two are directly comparable):
 * missed periods (%): samples whose command arrived after the next sample was
   taken (an overrun), never arrived / was refused (lost), plus timer periods
   the plant skipped altogether, over all periods of the window;
-* CPU % of each process (utime + stime from /proc/<pid>/stat over the window;
+* CPU % of each process (its user + system CPU time over the window, read with psutil;
   100 % = one core), the plant's own overrun counter, the nodes' exit summaries.
 
 ``composed=True`` runs the same three nodes in ONE process on one executor (as
@@ -34,10 +34,8 @@ Run alone: ``python -m cartpole_ros.tools.bench.graph --rate 500 --seconds 10 [-
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
-import select
 import subprocess
 import sys
 import tempfile
@@ -45,11 +43,13 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from cartpole_ros.tools.bench.floor import (
-    DRAIN_MIN_S, EXECUTORS, check_run_args, format_cpu_list, output_tail, parse_cpu_list, parse_lines,
-    print_json_result, proc_cpu_s, spread_ms, stop_and_collect, window_figures,
+from cartpole_ros.core.cpus import format_cpu_list
+from cartpole_ros.orchestration.procs import cpu_seconds
+from cartpole_ros.tools.bench.common import (
+    DRAIN_MIN_S, EXECUTORS, check_cpus, check_run_args, cpu_pct, emit, output_tail, print_json_result, read_events,
+    split_ros_args, spread_ms, stop_and_collect, summary_lines, window_figures,
 )
-from cartpole_ros.core.statistics import percentile
+from cartpole_ros.tools.bench.machine import LoadSampler
 
 ROOT = Path(__file__).resolve().parents[3]
 NODES = ("plant", "observer", "controller")
@@ -138,134 +138,6 @@ def _fmt_param(v) -> str:
     return str(v)
 
 
-def check_cpus(cpu_affinity) -> set[int] | None:
-    cpus = parse_cpu_list(cpu_affinity)
-    if cpus:
-        allowed = os.sched_getaffinity(0)
-        if not cpus <= allowed:
-            raise ValueError(f"CPUs {sorted(cpus - allowed)} not available (allowed: {sorted(allowed)})")
-    return cpus
-
-
-def read_events(proc: subprocess.Popen, buf: bytearray, timeout_s: float) -> list[dict]:
-    """JSON event lines the child wrote on stdout since the last call (waits up to timeout_s)."""
-    fd = proc.stdout.fileno()
-    ready, _, _ = select.select([fd], [], [], timeout_s)
-    if not ready:
-        return []
-    chunk = os.read(fd, 65536)
-    if not chunk:
-        return []
-    buf += chunk
-    out = []
-    while b"\n" in buf:
-        i = buf.index(b"\n")
-        line = bytes(buf[:i])
-        del buf[:i + 1]
-        out += [ev for ev in parse_lines(line.decode(errors="replace")) if "event" in ev]
-    return out
-
-
-def summary_lines(text: str) -> list[str]:
-    """The ``<node> summary: ...`` lines a node prints when it exits."""
-    return [ln.strip() for ln in text.splitlines() if " summary: " in ln and ln.split(" summary: ")[0].endswith("_node")]
-
-
-def cpu_pct(cpu0: dict | None, cpu1: dict | None, t0: float | None, t1: float | None, names) -> dict:
-    out = {}
-    for n in names:
-        if cpu0 and cpu1 and cpu0.get(n) is not None and cpu1.get(n) is not None and t0 and t1 and t1 > t0:
-            out[n] = 100.0 * (cpu1[n] - cpu0[n]) / (t1 - t0)
-        else:
-            out[n] = math.nan
-    return out
-
-
-def _emit(obj: dict) -> None:
-    sys.stdout.write(json.dumps(obj) + "\n")
-    sys.stdout.flush()
-
-
-def machine_busy_s() -> float | None:
-    """CPU seconds the whole machine has been busy (all cores; /proc/stat, iowait counts as idle)."""
-    try:
-        with open("/proc/stat") as fh:
-            fields = fh.readline().split()
-    except OSError:
-        return None
-    v = [int(x) for x in fields[1:]]
-    idle = v[3] + (v[4] if len(v) > 4 else 0)
-    return (sum(v[:8]) - idle) / os.sysconf("SC_CLK_TCK")
-
-
-class LoadSampler:
-    """Background thread: every ``period_s`` the machine's busy CPU time and that of ``pids``.
-
-    :meth:`background_pct` is the CPU the rest of the machine (other developers' runs)
-    used between two instants, in % of one core: what disturbed a measurement window.
-    """
-
-    def __init__(self, period_s: float = 0.5):
-        import threading
-
-        self.period_s = period_s
-        self.pids: set[int] = set()
-        self.samples: list[tuple[float, float | None, dict]] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="load-sampler", daemon=True)
-
-    def __enter__(self) -> "LoadSampler":
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-
-    def watch(self, pids) -> None:
-        self.pids |= set(pids)
-        self.sample()
-
-    def sample(self) -> None:
-        mine = {pid: proc_cpu_s(pid) for pid in list(self.pids)}
-        self.samples.append((time.monotonic(), machine_busy_s(), mine))
-
-    def _run(self) -> None:
-        while not self._stop.wait(self.period_s):
-            self.sample()
-
-    def background_pct(self, t0: float, t1: float) -> float:
-        """% of one core used by everything but the watched processes (and this one) in [t0, t1]."""
-        inside = [s for s in self.samples if t0 - self.period_s <= s[0] <= t1 + self.period_s]
-        a = min(inside, key=lambda s: abs(s[0] - t0), default=None)
-        b = min(inside, key=lambda s: abs(s[0] - t1), default=None)
-        if a is None or b is None or b[0] <= a[0] or a[1] is None or b[1] is None:
-            return math.nan
-        mine = 0.0
-        for pid, c1 in b[2].items():
-            c0 = a[2].get(pid)
-            if c0 is not None and c1 is not None:
-                mine += c1 - c0
-        return max(0.0, 100.0 * ((b[1] - a[1]) - mine) / (b[0] - a[0]))
-
-
-def wait_idle(max_wait_s: float, min_idle_cores: float = 1.7, probe_s: float = 1.0) -> dict:
-    """Wait (up to ``max_wait_s``) until the machine was idle for ``min_idle_cores`` cores over
-    ``probe_s``; returns {"waited_s", "idle_cores"} (the last probe)."""
-    t_start = time.monotonic()
-    idle = math.nan
-    while True:
-        b0, t0 = machine_busy_s(), time.monotonic()
-        time.sleep(probe_s)
-        b1, t1 = machine_busy_s(), time.monotonic()
-        if b0 is None or b1 is None:
-            break
-        idle = len(os.sched_getaffinity(0)) - (b1 - b0) / (t1 - t0)
-        if idle >= min_idle_cores or time.monotonic() - t_start >= max_wait_s:
-            break
-    return {"waited_s": time.monotonic() - t_start, "idle_cores": idle}
-
-
 # --------------------------------------------------------------------------- child: the plant wrapper
 
 def bench_plant_class(seconds: float, warmup_s: float):
@@ -320,15 +192,15 @@ def bench_plant_class(seconds: float, warmup_s: float):
                 if self._b_first_cmd is not None and now - self._b_first_cmd >= self._b_warm:
                     self._b_k0, self._b_t0 = k, now
                     self._b_counters0 = self._b_counters()
-                    _emit({"event": "window_start", "k": k})
+                    emit({"event": "window_start", "k": k})
             elif self._b_k1 is None:
                 if now - self._b_t0 >= self._b_win:
                     self._b_k1 = k
                     self._b_counters1 = self._b_counters()
-                    _emit({"event": "window_end", "k": k})
+                    emit({"event": "window_end", "k": k})
             elif now - self._b_stamp[self._b_k1] >= self._b_drain:
                 self._b_done = True
-                _emit(self._b_result())
+                emit(self._b_result())
 
         def _b_result(self) -> dict:
             k0, k1 = self._b_k0, self._b_k1
@@ -390,7 +262,7 @@ def raise_if_exited(procs: dict, logs: dict, label: str = "") -> None:
 def cpu_mark(procs: dict, sampler: "LoadSampler") -> tuple[float, dict]:
     """One end of the measurement window: (monotonic time, each child's CPU seconds); samples the load too."""
     t = time.monotonic()
-    cpu = {n: proc_cpu_s(p.pid) for n, p in procs.items()}
+    cpu = {n: cpu_seconds(p.pid) for n, p in procs.items()}
     sampler.sample()
     return t, cpu
 
@@ -507,15 +379,6 @@ def run_graph(rate_hz: float, seconds: float, executor: str = "events", cpu_affi
 
 
 # --------------------------------------------------------------------------- CLI
-
-def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
-    """A benchmark child's command line split at ``--ros-args``: (its own options, the ROS arguments)."""
-    argv = list(argv)
-    if "--ros-args" not in argv:
-        return argv, []
-    i = argv.index("--ros-args")
-    return argv[:i], argv[i:]
-
 
 def main(argv: list[str] | None = None) -> int:
     argv, ros = split_ros_args(sys.argv[1:] if argv is None else argv)

@@ -9,12 +9,12 @@ on the 2-core machine: one busy process per core.
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
 
 from cartpole_ros.core.errors import CartpoleError
+from cartpole_ros.orchestration.process_group import stop_groups
 
 MAX_LOAD = 64
 BUSY_LOOP = "while True:\n    pass\n"
@@ -49,16 +49,7 @@ class CpuLoad:
         return [p.pid for p in self.procs]
 
     def __exit__(self, *exc) -> None:
-        for p in self.procs:
-            try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
-        for p in self.procs:
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                pass
+        stop_groups(self.procs, ((signal.SIGKILL, 5.0),))
         self.procs = []
 
 

@@ -32,13 +32,15 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from cartpole_ros.tools.bench.floor import (
-    check_run_args, format_cpu_list, output_tail, print_json_result, proc_cpu_s, stop_and_collect,
+from cartpole_ros.core.cpus import format_cpu_list
+from cartpole_ros.tools.bench.common import (
+    EXECUTORS, check_cpus, check_run_args, cpu_pct, output_tail, print_json_result, read_events, split_ros_args,
+    stop_and_collect, summary_lines,
 )
 from cartpole_ros.tools.bench.graph import (
-    EXECUTORS, GraphError, LoadSampler, check_cpus, child_env, cpu_pct, gains_for_rate, node_argv, read_events, spawn,
-    cpu_mark, raise_if_exited, split_ros_args, start_main_child, summary_lines,
+    GraphError, child_env, cpu_mark, gains_for_rate, node_argv, raise_if_exited, spawn, start_main_child,
 )
+from cartpole_ros.tools.bench.machine import LoadSampler
 from cartpole_ros.tools.bench.profile import PROFILE_DIR_ENV
 from cartpole_ros.core.statistics import percentile
 

@@ -211,9 +211,11 @@ class SceneThrottle:
 
 
 def _own_threads() -> list[int]:
+    from cartpole_ros.orchestration.procs import thread_ids
+
     try:
-        return [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:  # no /proc: the calling thread only
+        return thread_ids()
+    except OSError:  # unreadable: the calling thread only
         return [0]
 
 

@@ -114,18 +114,10 @@ class Viewer:
         if self.proc is None:
             return
         import signal
-        import subprocess
 
-        if self.proc.poll() is None:
-            try:
-                os.killpg(self.proc.pid, signal.SIGINT)
-                self.proc.wait(timeout=10)
-            except (ProcessLookupError, subprocess.TimeoutExpired):
-                pass
-        try:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
+        from cartpole_ros.orchestration.process_group import end_group
+
+        end_group(self.proc, ((signal.SIGINT, 10.0),))  # then SIGKILL to its group
         self.proc.wait()
         if self._reader is not None:
             self._reader.join(timeout=2)
