@@ -14,6 +14,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import psutil
 import pytest
 
 from cartpole_ros.core.errors import CartpoleError
@@ -79,8 +80,8 @@ def _alive(pid: int) -> bool:
         return False
     # A zombie is as good as gone (its parent has not reaped it yet).
     try:
-        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z"
-    except (OSError, IndexError):
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.Error:
         return False
 
 
@@ -236,21 +237,21 @@ def test_discovery_range_default_and_user_value_and_cpu_affinity(standin):
 
 def _marked_pinned_processes(exclude: set[int]) -> dict[int, list[str]]:
     """{CPU: ["PID cmdline", ...]} of the processes on this machine, other than ``exclude``, that have
-    CARTPOLE_PARENT_PID in their environment and are pinned to that one CPU -- read here from /proc,
+    CARTPOLE_PARENT_PID in their environment and are pinned to that one CPU -- read here (psutil),
     not by the code under test, so that a graph left over from an earlier test (or a user's graph
     beside the suite) is counted and named instead of being taken for "no other graph"."""
     found: dict[int, list[str]] = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit() or int(entry) in exclude or int(entry) == os.getpid():
+    for proc in psutil.process_iter():
+        if proc.pid in exclude or proc.pid == os.getpid():
             continue
         try:
-            environ = Path(f"/proc/{entry}/environ").read_bytes().split(b"\0")
-            cmdline = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            cpus = os.sched_getaffinity(int(entry))
-        except OSError:
+            environ = proc.environ()
+            cmdline = " ".join(proc.cmdline())
+            cpus = os.sched_getaffinity(proc.pid)
+        except (psutil.Error, OSError):
             continue
-        if any(v.startswith(b"CARTPOLE_PARENT_PID=") for v in environ) and len(cpus) == 1:
-            found.setdefault(next(iter(cpus)), []).append(f"{entry} {cmdline[:120]}")
+        if "CARTPOLE_PARENT_PID" in environ and len(cpus) == 1:
+            found.setdefault(next(iter(cpus)), []).append(f"{proc.pid} {cmdline[:120]}")
     return found
 
 
@@ -621,7 +622,7 @@ def test_standby_takes_over_at_fifo_1_when_its_node_will_be_real_time(tmp_path):
         problem = raise_to_fifo(child.pid, 1)
         if problem is not None:
             pytest.skip(f"SCHED_FIFO not permitted here: {problem}")
-        tids = [int(t) for t in os.listdir(f"/proc/{child.pid}/task")]
+        tids = [t.id for t in psutil.Process(child.pid).threads()]
         assert len(tids) >= 2
         assert all(os.sched_getscheduler(t) == os.SCHED_FIFO and os.sched_getparam(t).sched_priority == 1
                    for t in tids)
