@@ -188,3 +188,39 @@ def test_play_loop_until_sigint(tmp_path: Path) -> None:
     assert "played" in player.stdout
     xs = [m.position[0] for m in counter.msgs[: 2 * n]]
     assert xs[n] == xs[0]  # the second pass starts again from the first message
+
+
+class _Tty:
+    """A stream that says it is a terminal (what `cartpole play` draws its progress line on)."""
+
+    def __init__(self) -> None:
+        self.text = ""
+
+    def isatty(self) -> bool:
+        return True
+
+    def write(self, text: str) -> int:
+        self.text += text
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("columns", [30, 200])
+def test_play_progress_line_fits_the_terminal(monkeypatch: pytest.MonkeyPatch, columns: int) -> None:
+    """The player's progress line (orchestration/progress.py, rendered by rich) is cut to the terminal's
+    width, so that it never wraps and "\\r" rewrites it in place; on a wide terminal it is whole."""
+    from cartpole_ros.orchestration.progress import Progress, format_progress
+
+    monkeypatch.setenv("COLUMNS", str(columns))
+    tty = _Tty()
+    with Progress("playing", total=12.5, unit="s", stream=tty, enabled=True, fmt=".1f", min_interval=0) as bar:
+        bar.update(3.0)
+    drawn = tty.text.split("\r")[1]
+    whole = format_progress("playing", 3.0, 12.5, 0.0, "s", ".1f")  # "playing:  24% (3.0/12.5 s) 0:00 elapsed"
+    if columns == 30:
+        assert drawn == whole[:30], (drawn, whole)
+    else:
+        assert drawn.startswith(whole + ", ~") and drawn.endswith(" left"), (drawn, whole)
+    assert tty.text.endswith("\r")

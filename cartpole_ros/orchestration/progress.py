@@ -10,6 +10,21 @@ work ends, so the command's own output stays as it was.  Time left is the elapse
 the remaining fraction (the work is assumed to go on at its average pace so far).
 
 :func:`format_progress` is the pure part (tested without a terminal).
+
+Built on :mod:`rich.progress`: a :class:`rich.progress.Progress` holds the work as its task (done,
+total, elapsed on its clock) and :class:`LineColumn`, a rich column, renders the line, cut to the
+terminal's width by a :class:`rich.console.Console` so that it never wraps.  Kept by hand, because
+rich does not do it as documented here:
+
+* drawing the line.  rich's live display (``rich.progress.Progress.start``) redraws with ``\\r`` and
+  ESC[2K, hides the cursor and, when it ends, writes a newline and moves the cursor back up; the
+  line here is ``\\r`` + text padded over the previous one, erased with ``\\r`` + spaces + ``\\r``
+  (test_view_core.py checks that on a terminal and on a pseudo-terminal), so rich's task is never
+  started and draws nothing itself;
+* the redraw thread for coarse units (``tick``): rich's refresh thread belongs to its live display;
+* the time left: rich's ``TimeRemainingColumn`` divides what is left by the speed over the last 30 s
+  of updates (nothing for runs of a minute each); here it is the pace per unit so far, counting down
+  during the current unit (docs/view.md).
 """
 
 from __future__ import annotations
@@ -20,6 +35,11 @@ import sys
 import threading
 import time
 from typing import TextIO
+
+from rich.console import Console
+from rich.progress import Progress as RichProgress
+from rich.progress import ProgressColumn, Task
+from rich.text import Text
 
 ENV = "CARTPOLE_PROGRESS"
 
@@ -61,6 +81,19 @@ def progress_enabled(stream: TextIO | None = None, env: dict | None = None) -> b
         return False
 
 
+class LineColumn(ProgressColumn):
+    """A rich column showing a task as the whole :func:`format_progress` line.
+
+    The task's fields: ``unit``, ``fmt`` and ``left`` (seconds left, None: elapsed scaled by the
+    remaining fraction)."""
+
+    def render(self, task: Task) -> Text:
+        f = task.fields
+        return Text(format_progress(task.description, task.completed, task.total, task.elapsed or 0.0,
+                                    f.get("unit", ""), f.get("fmt", "g"), left=f.get("left")),
+                    no_wrap=True, overflow="crop", end="")
+
+
 class Progress:
     """``with Progress("paper", total=9, unit="runs") as p: ... p.update(k)``."""
 
@@ -71,7 +104,14 @@ class Progress:
         self.stream = sys.stderr if stream is None else stream
         self.enabled = progress_enabled(self.stream) if enabled is None else bool(enabled)
         self.min_interval = min_interval
-        self.start = time.monotonic()
+        # The terminal's width (rich's rules: the standard streams' terminal, else $COLUMNS, else 80);
+        # nothing is written through it.
+        self._console = Console(file=self.stream, highlight=False, markup=False, emoji=False)
+        self._column = LineColumn()
+        self._rich = RichProgress(self._column, console=self._console, auto_refresh=False,
+                                  get_time=time.monotonic)
+        self._task = self._rich.add_task(label, total=total, unit=unit, fmt=fmt, left=None)
+        self.start = self._rich.tasks[0].start_time
         self.done = 0.0
         self._changed = self.start  # when ``done`` last grew
         self._last = -math.inf
@@ -96,6 +136,16 @@ class Progress:
         per_unit = (self._changed - self.start) / self.done
         return max(per_unit * (self.total - self.done) - (now - self._changed), 0.0)
 
+    def line(self, now: float | None = None) -> str:
+        """The progress line now: rich's task brought up to date, rendered by :class:`LineColumn` and cut
+        to the terminal's width."""
+        now = time.monotonic() if now is None else now
+        self._rich.update(self._task, description=self.label, completed=self.done, total=self.total,
+                          unit=self.unit, fmt=self.fmt, left=self._left(now))
+        text = self._column(self._rich.tasks[0])
+        text.truncate(max(self._console.width, 1), overflow="crop")
+        return text.plain
+
     def update(self, done: float, total: float | None = None, force: bool = False) -> None:
         if total is not None:
             self.total = total
@@ -108,8 +158,7 @@ class Progress:
         if not force and now - self._last < self.min_interval and not (self.total and done >= self.total):
             return
         self._last = now
-        line = format_progress(self.label, done, self.total, now - self.start, self.unit, self.fmt,
-                               left=self._left(now))
+        line = self.line(now)
         with self._lock:
             pad = max(self._width - len(line), 0)
             self._width = len(line)
