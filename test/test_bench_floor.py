@@ -41,6 +41,12 @@ def test_parse_cpu_list():
         parse_cpu_list("1-0")
 
 
+def test_format_cpu_list_is_what_parse_cpu_list_reads():
+    assert format_cpu_list(None) == "" and format_cpu_list(set()) == ""
+    assert format_cpu_list({2, 0, 1}) == "0,1,2"
+    assert parse_cpu_list(format_cpu_list({3, 1})) == {1, 3}
+
+
 @pytest.mark.slow
 def test_floor_ring_measures_and_cleans_up():
     seen: dict = {}
