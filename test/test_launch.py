@@ -673,11 +673,11 @@ def test_lockstep_stops_only_once_the_last_sample_is_answered(standin, monkeypat
     """Lockstep: /clock at t = duration is not the end: the launcher stops the nodes when the loop
     has answered that last sample (the Monte-Carlo graph path needs an estimate and a command for
     every sample), and after LAST_ANSWER_WAIT_S at most (one line says so)."""
-    from cartpole_ros.orchestration.launch import client, supervisor
+    from cartpole_ros.orchestration.launch import client, supervise
 
     fake = _LockstepClient(answer_after_s)
     monkeypatch.setattr(client, "GraphClient", lambda *a, **k: fake)
-    monkeypatch.setattr(supervisor, "LAST_ANSWER_WAIT_S", 3.0)
+    monkeypatch.setattr(supervise, "LAST_ANSWER_WAIT_S", 3.0)
     launcher, out = _launcher(standin, {"plant": "ok", "observer": "ok", "controller": "ok"},
                               duration=1.0, lockstep=True)
     assert launcher.client is None
