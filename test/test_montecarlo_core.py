@@ -109,6 +109,29 @@ def test_sweep_grid_errors_exit_2(tmp_path):
         assert res.returncode == 2 and word in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
 
 
+def test_the_run_writes_the_parquet_table(tmp_path):
+    """docs/montecarlo.md: results.parquet holds the table of results.csv (pyarrow is pinned in
+    requirements.txt): pyarrow reads it back, every cell as the CSV wrote it, in the CSV's column order."""
+    import csv
+
+    import pyarrow.parquet as pq
+
+    from cartpole_ros.tools.montecarlo.results import cell
+
+    out = tmp_path / "mc"
+    res = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "montecarlo", "--cases", "4", "--duration", "1.5",
+                          "--step", "0.5", "--workers", "1", "--tol", "M=20%", "-o", str(out)],
+                         cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert f"wrote {out / 'results.parquet'}" in res.stdout, res.stdout
+    table = pq.read_table(out / "results.parquet")
+    with (out / "results.csv").open(newline="") as f:
+        rows = list(csv.reader(f))
+    assert table.column_names == rows[0] and table.num_rows == len(rows) - 1 == 4
+    assert dict(zip(table.column_names, (str(t) for t in table.schema.types)))["held"] == "bool"
+    assert [[cell(v) for v in r.values()] for r in table.to_pylist()] == rows[1:]
+
+
 # --------------------------------------------------------------------------- cases
 def test_case_draws_come_from_seed_and_index_only():
     nominal = mc_cases.nominal_values(RigParams(), 500.0, 0.02)

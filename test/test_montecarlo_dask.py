@@ -76,7 +76,12 @@ def test_same_seed_same_table_on_1_and_2_workers(tmp_path: Path) -> None:
     summary = (out / "summary.md").read_text()
     held = sum(r["held"] == "true" for r in rows)
     assert f"**Held: {held} of {N_CASES} cases" in summary and "What drives the failures" in summary
-    assert "pyarrow" in two.stdout  # says whether Parquet was written
+    # says that Parquet was written (pyarrow is pinned): the same table, readable with pyarrow
+    assert f"wrote {out / 'results.parquet'}" in two.stdout, two.stdout
+    import pyarrow.parquet as pq
+
+    parquet = pq.read_table(out / "results.parquet").to_pylist()
+    assert [[cell(r[c]) for c in cols] for r in parquet] == [[row[c] for c in cols] for row in rows]
 
 
 def test_run_all_streams_results_in_completion_order() -> None:
