@@ -118,3 +118,25 @@ def test_core_and_hardware_import_no_rclpy_at_run_time() -> None:
     assert _ros_modules_loaded() == ""
     # and the check can fail: a ROS module imports rclpy
     assert "rclpy" in _ros_modules_loaded(("cartpole_ros.ros.nodes.controller_node",))
+
+
+MAX_MODULE_LINES = 500  # issue 24: no room too big to understand
+
+
+def long_modules(package: Path, limit: int = MAX_MODULE_LINES) -> list[str]:
+    """``path: N lines`` for every module of ``package`` longer than ``limit`` lines."""
+    out = []
+    for path in sorted(package.rglob("*.py")):
+        n = len(path.read_text().splitlines())
+        if n > limit:
+            out.append(f"{path.relative_to(package.parent)}: {n} lines")
+    return out
+
+
+def test_no_product_module_over_500_lines(tmp_path: Path) -> None:
+    assert long_modules(ROOT / "cartpole_ros") == []
+    # the check can fail: a module one line over the limit is named
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "big.py").write_text("x = 1\n" * (MAX_MODULE_LINES + 1))
+    (tmp_path / "pkg" / "ok.py").write_text("x = 1\n" * MAX_MODULE_LINES)
+    assert long_modules(tmp_path / "pkg") == ["pkg/big.py: 501 lines"]
