@@ -1,6 +1,7 @@
 # cartpole_ros: set up the venv, run the demo, run the tests.
 #   make demo   - sets everything up and runs the main job
 #   make test   - sets everything up and runs the tests (PYTEST_ARGS="-k foo" to filter)
+#   make soak   - the soak tier: the long and repeated real-time runs (docs/testing.md)
 #   make setup  - only the set-up (idempotent; re-runs pip when requirements.txt or setup.py change)
 #   make clean  - remove build artefacts;  make distclean - also remove .venv
 
@@ -21,7 +22,7 @@ DEMO_CMD ?= $(VENV)/bin/cartpole launch --duration 12 --reference-step 0.5@3 --s
 MIN_PY := 3.11
 PYCHECK := import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)
 
-.PHONY: all setup test demo clean distclean
+.PHONY: all setup test soak demo clean distclean
 .DEFAULT_GOAL := demo
 
 setup: $(STAMP) $(JS_STAMP)
@@ -56,6 +57,9 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 
 test: setup
 	$(VPY) -m pytest -q test $(PYTEST_ARGS)
+
+soak: setup
+	$(VPY) -m pytest -q -m soak test $(PYTEST_ARGS)
 
 demo: setup
 	$(DEMO_CMD)

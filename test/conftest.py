@@ -124,7 +124,34 @@ def pytest_runtest_makereport(item, call):
         _STOLEN.append((item.nodeid, stolen))
 
 
+# Seconds spent per test file (setup, call and teardown of its tests: module fixtures included), for the
+# summary: the suite's time is a figure the project tracks (issue 24; docs/testing.md).
+_FILE_SECONDS: dict[str, float] = {}
+FILE_SECONDS_SHOWN = 3.0  # files that took less are summed in one line
+
+
+def pytest_runtest_logreport(report):
+    path = report.nodeid.split("::", 1)[0]
+    _FILE_SECONDS[path] = _FILE_SECONDS.get(path, 0.0) + report.duration
+
+
+def _file_seconds_section(terminalreporter) -> None:
+    if not _FILE_SECONDS:
+        return
+    terminalreporter.section("seconds per test file")
+    rest = []
+    for path, seconds in sorted(_FILE_SECONDS.items(), key=lambda kv: -kv[1]):
+        if seconds >= FILE_SECONDS_SHOWN:
+            terminalreporter.write_line(f"{seconds:8.1f} s  {path}")
+        else:
+            rest.append(seconds)
+    if rest:
+        terminalreporter.write_line(f"{sum(rest):8.1f} s  {len(rest)} other files, each under {FILE_SECONDS_SHOWN:g} s")
+    terminalreporter.write_line(f"{sum(_FILE_SECONDS.values()):8.1f} s  in all")
+
+
 def pytest_terminal_summary(terminalreporter):
+    _file_seconds_section(terminalreporter)
     if _STOLEN:
         terminalreporter.section("VM steal")
         for nodeid, stolen in _STOLEN:
