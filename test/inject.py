@@ -73,7 +73,13 @@ def main() -> int:
             m = Float64(data=values[i % len(values)])
         pub.publish(m)
         sent += 1
-    time.sleep(0.5)  # reliable delivery of the last ones before the publisher goes away
+    # reliable delivery of the last ones before the publisher goes away: every matched subscriber has
+    # acknowledged every message (rmw's own wait), within a deadline
+    from rclpy.duration import Duration
+
+    if not pub.wait_for_all_acked(Duration(seconds=10)):
+        print(f"sent {sent}, not all acknowledged within 10 s", flush=True)
+        return 1
     print(f"sent {sent}", flush=True)
     node.destroy_node()
     rclpy.try_shutdown()

@@ -23,6 +23,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 PYTHON = sys.executable
 BIN = Path(sys.executable).parent
+# "The pendulum was held up": max |theta| (rad) below this. The balanced loop stays within a few mrad of
+# its start angle (0.02 rad; the unloaded demo below 0.05); the controller's trip, 0.35 rad, is a fall.
+HELD_UP_RAD = 0.1
 
 # Domain ids 0-101 are valid on Linux with Fast DDS defaults. Each pytest process
 # takes a block from its pid, then counts up, so two concurrent runs rarely meet.

@@ -1,6 +1,6 @@
 """Helpers for the bag tests (no tests here).
 
-Graph rules (CONTRIBUTING.md, "Rules the code keeps"): each test has its own ROS_DOMAIN_ID (40-59),
+Graph rules (CONTRIBUTING.md, "Rules the code keeps"): each test has its own ROS_DOMAIN_ID (rosgraph.unique_domain_id),
 discovery is LOCALHOST, child processes get their own process group and are
 SIGINTed then SIGKILLed on teardown; waits are on matched counts / files, with a
 timeout, never fixed sleeps for discovery.
@@ -20,20 +20,14 @@ from typing import Any
 
 import numpy as np
 
+from rosgraph import unique_domain_id
+
 REPO = Path(__file__).resolve().parents[1]
 
-# One ROS_DOMAIN_ID per graph test (the bag tests own 40-59).
-DOMAINS = {
-    "roundtrip_mcap": 40,
-    "roundtrip_sqlite3": 41,
-    "presubscribe": 42,
-    "kill_mcap": 43,
-    "kill_sqlite3": 44,
-    "play_rate1": 45,
-    "play_rate2": 46,
-    "play_loop": 47,
-    "ready_matched": 48,
-}
+# One ROS_DOMAIN_ID per graph test, each this pytest process's own (rosgraph.unique_domain_id).
+DOMAINS = {name: unique_domain_id() for name in (
+    "roundtrip_mcap", "roundtrip_sqlite3", "presubscribe", "kill_mcap", "kill_sqlite3", "play_rate1",
+    "play_rate2", "play_loop", "ready_matched")}
 
 
 def ros_env(domain_id: int) -> dict[str, str]:
@@ -50,7 +44,7 @@ def cli(*args: str, env: dict[str, str] | None = None, timeout: float = 60.0) ->
     return subprocess.run(
         [sys.executable, "-m", "cartpole_ros.cli.main", *args],
         cwd=REPO,
-        env=env if env is not None else ros_env(59),
+        env=env if env is not None else ros_env(unique_domain_id()),
         capture_output=True,
         text=True,
         timeout=timeout,

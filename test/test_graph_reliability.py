@@ -22,7 +22,7 @@ import time
 import pytest
 import yaml
 
-from rosgraph import REPO, wait_until
+from rosgraph import HELD_UP_RAD as UP_RAD, REPO, unique_domain_id, wait_until
 from test_nodes_support import PARAMS, graph, probe
 
 from cartpole_ros.ros import topics
@@ -31,7 +31,6 @@ PYTHON = sys.executable
 INJECT = str(REPO / "test" / "inject.py")
 RATE_HZ = 200.0
 DURATION_S = 5.0
-UP_RAD = 0.1  # "the pendulum stays up": |theta| below this (balanced: a few mrad; the trip is 0.35)
 S = 1_000_000_000
 
 
@@ -107,7 +106,11 @@ def _ensure_up(g, p):
         _call(g)
         t = time.time_ns()
         wait_until(lambda: any(s > t for s, _ in list(p.records[topics.VOLTAGE_CMD])), 20, what="recovered")
-        time.sleep(1.0)
+        # balancing again: the pendulum up in the probe's newest states and the controller's diagnostics
+        # (published after the loop was back) without a fault
+        wait_until(lambda: (p.records[topics.TRUE_STATE] and p.records[topics.TRUE_STATE][-1][0] > t
+                            and abs(p.records[topics.TRUE_STATE][-1][1][1]) < UP_RAD
+                            and p.diag_after("controller_node", t).get("fault") == ""), 20, what="balancing again")
 
 
 @pytest.fixture(scope="class")
@@ -143,24 +146,33 @@ class TestMessagesIntoARunningGraph:
         kinds = {k: n - _refusals(before[node], topic).get(k, 0) for k, n in _refusals(after[node], topic).items()}
         refused = sum(kinds.values())
         applied = _count(after["plant_node"], "commands_applied") - _count(before["plant_node"], "commands_applied")
+        unanswered = (_count(after["plant_node"], "unanswered_samples")
+                      - _count(before["plant_node"], "unanswered_samples"))
         held = after["observer_node"].get("held_voltage_v")
         print(f"\n{case}: sent {sent} at {RATE_HZ:g} Hz; refused {refused} by {node} "
               f"({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()) if n)}); plant applied {applied} genuine "
-              f"commands in {span_s:.1f} s ({applied / span_s:.0f}/s); the probe saw {len(commands)} commands, "
+              f"commands in {span_s:.1f} s ({applied / span_s:.0f}/s; {unanswered} of its samples meanwhile "
+              f"unanswered); the probe saw {len(commands)} commands, "
               f"{len(theta)} states; max |theta| {max(abs(t) for t in theta):.4f} rad; controller faults "
               f"{after['controller_node']['faults']}; observer held_voltage_v {held}")
         assert sent == int(RATE_HZ * DURATION_S)
-        # Every message delivered is refused and counted.  Not every one sent is delivered: the node's
+        # Every message delivered is refused and counted, and nothing else is: the refusals of the topic
+        # are at most the messages sent (a genuine one refused -- a foreign one taken as the last
+        # accepted, say -- would add to them).  Not every one sent is delivered: the node's
         # subscription keeps the last 10 messages of the topic (shared with the 500 Hz genuine stream),
         # and on a loaded machine a node that falls behind loses the oldest -- measured 89-100 %
         # delivered here; 80 % asked for.
-        assert refused >= 0.8 * sent, (kinds, sent)
+        assert 0.8 * sent <= refused <= sent, (kinds, sent)
         assert _covered(theta_stamps, t0, t1) and max(abs(t) for t in theta) < UP_RAD
         # Genuine stream never locked out: commands seen from outside in every second of the
         # window, and the plant applied them (500/s nominal; >= 100/s asked for because the shared
         # test machine may be loaded -- a lockout applies ~0, and the pendulum would fall).
         assert _covered(commands, t0, t1), "a second of the window without a genuine command"
         assert applied / span_s > 100
+        # ... and by the plant's own counts over the same two snapshots: its samples were answered by an
+        # applied command, but for those the loaded machine left unanswered (a lockout: most unanswered);
+        # 90 % as the robustness test's foreign commands ask (docs/reliability.md).
+        assert applied >= 0.9 * (applied + unanswered), (applied, unanswered)
         assert after["controller_node"]["faults"] == before["controller_node"]["faults"]
         assert after["controller_node"]["fault"] == ""
         if case.startswith("voltage_cmd"):
@@ -478,7 +490,7 @@ def test_reference_beyond_rail_refused_as_parameter(tmp_path):
 def test_reset_cli_bad_domain_one_line_exit_2(domain):
     from rosgraph import ros_env
 
-    env = ros_env(0)
+    env = ros_env(unique_domain_id())
     env["ROS_DOMAIN_ID"] = domain
     out = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "reset", "--timeout", "1"], env=env, cwd=REPO,
                          capture_output=True, text=True, timeout=60)

@@ -10,8 +10,7 @@ counters (their exit summaries):
   (stamped "now" with 1e9 V, stamped +10 s, NaN): refused and counted, the genuine stream
   never locked out.
 
-The default run has short versions (15-20 s); ``-m long`` runs the 60 s versions of issue 8
-(``make test PYTEST_ARGS="-m long"``).  Latency ratios are printed benchmark figures, not
+``make test`` runs short versions (15-20 s); ``make soak`` runs the 60 s versions of issue 8.  Latency ratios are printed benchmark figures, not
 assertions (docs/reliability.md).
 """
 
@@ -28,13 +27,12 @@ import time
 
 import pytest
 
-from rosgraph import REPO, processes, ros_env, start, unique_domain_id, wait_until
+from rosgraph import HELD_UP_RAD, REPO, processes, ros_env, start, unique_domain_id, wait_until
 
 pytestmark = pytest.mark.slow
 
 CLI = [sys.executable, "-m", "cartpole_ros.cli.main", "launch"]
 RELEASED = "state released, plant time starts"
-HELD_UP_RAD = 0.1  # max |theta| of a pendulum that was kept up (the unloaded demo stays below 0.05)
 
 
 class Run:
@@ -121,9 +119,12 @@ def _churn_case(seconds: float):
     # shared, loaded machine some of the slow-starting clients give up first)
     assert res["clients"] >= 2 * (seconds - 4) - 2 and res["answered"] >= 0.5 * res["clients"], res
     # ... and the loop never noticed them.
-    # Judged as the issue asks: no fault, pendulum up.  Watchdog trips (a 50 ms gap in the commands,
-    # 0 V for a moment) are printed, not asserted: other SCHED_FIFO graphs on the same CPUs of a shared
-    # machine cause them whatever this graph does (docs/reliability.md).
+    # Judged as the issue asks: no fault, pendulum up, as in the run without churn beside it (the
+    # control: docs/reliability.md's "no churn" rows, 0 faults, max |theta| the start angle).  Watchdog
+    # trips (a 50 ms gap in the commands, 0 V for a moment) and the latency ratio are printed, not
+    # asserted: other SCHED_FIFO graphs on the same CPUs of a shared machine cause them whatever this
+    # graph does, and docs/reliability.md keeps the ratio (target <= 1.5) as a benchmark figure.
+    assert quiet.faults == 0 and quiet.max_theta < HELD_UP_RAD, quiet.figures()
     assert busy.faults == 0, busy.figures()
     assert busy.max_theta < HELD_UP_RAD, busy.figures()
 
@@ -132,12 +133,12 @@ def test_churn_of_cli_processes_short():
     _churn_case(20.0)
 
 
-@pytest.mark.long
+@pytest.mark.soak
 def test_churn_of_cli_processes_60s():
     _churn_case(64.0)
 
 
-@pytest.mark.long
+@pytest.mark.soak
 def test_churn_alternating_short_pairs():
     """The churn ratio on a machine whose background load drifts: PAIRS pairs of 20 s runs,
     without and with churn (alternating which comes first), judged per pair and by the median
@@ -188,13 +189,17 @@ def _load_case(seconds: float):
     assert any("real-time scheduling off" in l for l in normal.lines)
     assert rt.faults == 0, rt.figures()  # watchdog trips printed, not asserted (see _churn_case)
     assert rt.max_theta < HELD_UP_RAD, rt.figures()
+    # docs/reliability.md: beside the burners real-time scheduling keeps the plant's p99 at a fifth (quiet
+    # machine) to 1/24 of the normal-priority run's (3.2x in the worst documented pair); the
+    # normal-priority run's pendulum is not judged (it fell in one 62 s run).
+    assert rt.latency_p99_ms < normal.latency_p99_ms, (rt.figures(), normal.figures())
 
 
 def test_cpu_load_beside_the_graph_short():
     _load_case(15.0)
 
 
-@pytest.mark.long
+@pytest.mark.soak
 def test_cpu_load_beside_the_graph_60s():
     _load_case(62.0)
 
@@ -224,7 +229,7 @@ from sensor_msgs.msg import JointState
 from cartpole_ros.ros import topics
 rclpy.init(); n = rclpy.create_node("intruder")
 pub = n.create_publisher(type(topics.make_voltage_cmd()), topics.VOLTAGE_CMD, topics.qos_profile())
-seen, sample_stamps, lock = [], set(), threading.Lock()
+seen, sample_stamps, lock, newest = [], set(), threading.Lock(), [0]
 def on_diag(arr):
     for st in arr.status:
         if "plant_node" in st.name:
@@ -232,6 +237,7 @@ def on_diag(arr):
 def on_sample(m):
     with lock:
         sample_stamps.add(topics.stamp_ns(m))
+        newest[0] = max(newest[0], topics.stamp_ns(m))
 n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, 10)
 deep = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=5000)
 n.create_subscription(JointState, topics.JOINT_STATES, on_sample, deep)
@@ -249,19 +255,27 @@ while time.monotonic() < end:
         huge.append(stamp)
     pub.publish(topics.write_voltage(msg, stamp, volts)); k += 1
     nxt += 1.0 / {rate_hz}; time.sleep(max(0.0, nxt - time.monotonic()))
-time.sleep(0.5)  # the samples of the last commands' instants
+# every command acknowledged by the plant's reader, and a sample seen stamped after the last 1e9 V
+# command's instant (the samples its stamps could equal), each with a deadline
+from rclpy.duration import Duration
+pub.wait_for_all_acked(Duration(seconds=10))
+t = time.monotonic() + 10
+while newest[0] <= huge[-1] and time.monotonic() < t:
+    time.sleep(0.01)
 with lock:
     coincident = sum(1 for s in huge if s in sample_stamps)
     got = len(sample_stamps)
+    covered = int(newest[0] > huge[-1])
 ex.shutdown(); spinner.join(10); n.destroy_node(); rclpy.shutdown()
-print(k, probes, coincident, got, flush=True)
+print(k, probes, coincident, got, covered, flush=True)
 """
 
     def beside(env):
         out = subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True, text=True,
                              timeout=seconds + 120)
         assert out.returncode == 0, out.stderr[-3000:]
-        sent, probes, coincident, samples_seen = (int(v) for v in out.stdout.split()[-4:])
+        sent, probes, coincident, samples_seen, covered = (int(v) for v in out.stdout.split()[-5:])
+        assert covered, f"the intruder saw no sample after its last 1e9 V command: {out.stdout[-500:]}"
         return sent, probes, coincident, samples_seen
     return beside
 
@@ -282,11 +296,19 @@ def test_foreign_commands_are_refused_and_never_lock_out_the_loop():
           f"{coincident} of the 1e9 V stamps were a published sample's to the ns ({samples_seen} samples seen "
           f"by the intruder)")
     assert sent >= 500
-    # Every one delivered is refused and counted.  Once the plant's reader has matched the intruder
-    # (the probe handshake above) every one sent is delivered: beside two CPU-bound processes
-    # 978-1000 of 1000 were counted with all probes subtracted (the subtraction is the slack).
-    # Before the handshake the test lost the intruder's first ~2 s to discovery under load
-    # (600-750 of 1000 counted), which an earlier comment here blamed on the queue depth.
+    # The three kinds in turn: 1e9 V stamped now, 12 V stamped +10 s, NaN.
+    n_huge, n_future, n_nan = (sent + 2) // 3, (sent + 1) // 3, sent // 3
+    # Every foreign command refused as its kind, and none of the genuine stream with them: a genuine
+    # command is finite and answers a sample the plant published before it came (never future, never
+    # unmatched: one older than command_timeout_s is stale first), so each count is at most what the
+    # intruder sent of that kind (NaN: + its probes); not one applied is `saturated == coincident` below.
+    assert future <= n_future and nonfinite <= n_nan and unmatched <= n_huge, (future, nonfinite, unmatched, sent)
+    # And they were delivered (else the above proves nothing): once the plant's reader has matched the
+    # intruder (the probe handshake above) every one sent is delivered but for what the plant's
+    # keep-last-10 subscription drops while it falls behind: beside two CPU-bound processes 978-1000 of
+    # 1000 were counted with all probes subtracted (the subtraction is the slack); docs/reliability.md
+    # asks 90 % of those sent (any kind, `old` included) and 80 % of each third.  Before the handshake
+    # the test lost the intruder's first ~2 s to discovery under load (600-750 of 1000 counted).
     assert nonfinite + future + unmatched + old >= 0.9 * sent
     assert min(future, unmatched + old, nonfinite) >= 0.8 * sent // 3
     assert applied >= 0.9 * samples  # the genuine stream went on being applied

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from cartpole_ros.tools.montecarlo import cases as mc_cases
 from cartpole_ros.tools.montecarlo import evaluate
@@ -57,7 +58,16 @@ def test_graph_equals_simulate_on_every_metric(case: mc_cases.Case, tmp_path: Pa
     n = res.t.size
     a = bag_arrays(Path(graph["_bag"]), inp["rate_hz"], n)
     end = graph["samples"]
-    assert end == (n if graph["fault"] == "" else end) and end > 10
+    # The run ends at the fault (montecarlo.evaluate's doc; docs/montecarlo.md): at the first estimate with
+    # |theta_hat| > the gains file's theta_trip_rad or |x_hat| beyond the rail (or a non-finite one),
+    # counted here from simulate()'s own estimates, not by the metrics code.
+    trip = yaml.safe_load(Path(config_path("gains.yaml")).read_text())["controller_node"]["ros__parameters"][
+        "theta_trip_rad"]
+    xhat = res.estimate
+    tripped = np.flatnonzero(~np.isfinite(xhat[:, :2]).all(axis=1) | (np.abs(xhat[:, 1]) > trip)
+                             | (np.abs(xhat[:, 0]) > inp["rig"].rail_half_length))
+    assert end == (int(tripped[0]) if tripped.size else n) and end > 10, (end, tripped[:3], n)
+    assert (graph["fault"] == "") == (tripped.size == 0), graph["fault"]
     assert np.array_equal(a["x"][:end], res.state[:end, 0]) and np.array_equal(a["theta"][:end], res.state[:end, 1])
     assert np.array_equal(a["u"][:end], res.voltage[:end])
     if case.index == 1:  # the node latched its fault where the metrics say: 0 V from that sample on

@@ -275,13 +275,22 @@ def test_controller_fault_latch_and_reset(tmp_path):
         assert send(0.01) == pytest.approx(-K[1] * 0.01, abs=1e-12)
         # Walk theta_hat out in plausible steps (a single big jump is refused as implausible).
         n = len(p.records[topics.VOLTAGE_CMD])
+        walk = {}  # stamp -> theta_hat
         for k in range(1, 20):
-            publish(0.01 + k * 0.025)
+            walk[publish(0.01 + k * 0.025)] = 0.01 + k * 0.025
             time.sleep(0.01)
+        trip = SHIPPED["controller_node"]["ros__parameters"]["theta_trip_rad"]
+        inside = [s for s, theta in walk.items() if theta <= trip]  # 0.035 .. 0.335 rad: 13 estimates
         wait_until(lambda: p.diag_messages.get("controller_node", "").startswith("fault latched"), 5,
                    what="fault on /diagnostics")
-        answered = [v[0] for _, v in list(p.records[topics.VOLTAGE_CMD])[n:]]
-        assert len(answered) < 19  # the trip and everything after it unanswered
+        wait_until(lambda: {s for s, _ in list(p.records[topics.VOLTAGE_CMD])[n:]} >= set(inside), 5,
+                   what="the answers to the estimates inside the trip")
+        answered = {s: v[0] for s, v in list(p.records[topics.VOLTAGE_CMD])[n:]}
+        # each estimate inside the trip answered (-K xhat, clamped to the rig's voltage limit), the trip and
+        # everything after it unanswered
+        vlim = SHIPPED["/**"]["ros__parameters"]["rig"]["voltage_limit"]
+        assert len(inside) == 13 and answered == {
+            s: pytest.approx(max(-vlim, min(vlim, -K[1] * walk[s])), abs=1e-12) for s in inside}, (answered, walk)
         assert send(0.34, tries=5) is None  # latched: no command at all
         res = p.trigger("/controller_node/reset")
         assert res.success and "fault cleared" in res.message and "theta_trip_rad" in res.message

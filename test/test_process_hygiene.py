@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import conftest
 
@@ -26,10 +28,14 @@ def test_a_started_process_is_found_until_it_is_ended():
 
 
 def test_a_process_without_the_marker_is_not_ours():
-    env = {k: v for k, v in __import__("os").environ.items() if k != conftest.MARKER}
+    env = {k: v for k, v in os.environ.items() if k != conftest.MARKER}
     proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"], env=env, start_new_session=True)
     try:
-        time.sleep(0.2)
+        # Running its own program (Popen returns once the exec succeeded), with its own environment that
+        # /proc shows: there is something to look at, and it is not ours.
+        environ = Path(f"/proc/{proc.pid}/environ").read_bytes().split(b"\0")
+        assert b"PATH=" + os.environ["PATH"].encode() in environ
+        assert not any(e.startswith(conftest.MARKER.encode() + b"=") for e in environ)
         assert proc.pid not in dict(conftest._leftovers())
     finally:
         proc.kill()

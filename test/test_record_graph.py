@@ -38,7 +38,8 @@ def watch_main(argv: list[str]) -> int:
     """``python test/test_record_graph.py --watch OUT.json [TOPIC ...]``: count until SIGINT.
 
     Plain rclpy and standard messages only.  Prints ``ready`` once subscribed;
-    writes {"counts": {topic: n}, "nonfinite": {topic: n}} to OUT.json on SIGUSR1
+    writes {"counts": {topic: n}, "nonfinite": {topic: n}, "stamps": [header stamps (ns) of the first
+    topic's messages, in the order received]} to OUT.json on SIGUSR1
     (a snapshot; it goes on) and on SIGINT (then exits), each once the watched topics
     have no publisher left and nothing more is queued (no fixed wait for messages in flight).
     """
@@ -60,15 +61,18 @@ def watch_main(argv: list[str]) -> int:
                      durability=DurabilityPolicy.VOLATILE)
     counts = {t: 0 for t in topics}
     nonfinite = {t: 0 for t in topics}
+    stamps: list[int] = []  # header stamps of the first topic's messages, in the order received
 
     def write() -> None:
         tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(json.dumps({"counts": counts, "nonfinite": nonfinite}))
+        tmp.write_text(json.dumps({"counts": counts, "nonfinite": nonfinite, "stamps": stamps}))
         os.replace(tmp, out)
 
     def callback(topic):
         def on_msg(msg):
             counts[topic] += 1
+            if topic == topics[0]:
+                stamps.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
             values = list(msg.position) + list(msg.velocity) + list(msg.effort)
             if not values or not all(math.isfinite(v) for v in values):
                 nonfinite[topic] += 1
@@ -168,6 +172,18 @@ def _mcap_read(bagdir: Path) -> tuple[dict[str, int], dict[str, int]]:
             elif topic == "/cartpole/reference" and not math.isfinite(msg.data):
                 nonfinite[topic] = nonfinite.get(topic, 0) + 1
     return counts, nonfinite
+
+
+def _mcap_stamps(bagdir: Path, topic: str) -> list[int]:
+    """The header stamps (ns) of ``topic``'s messages in the bag, in the file's order (the MCAP readers)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    (file,) = sorted(bagdir.glob("*.mcap"))
+    with file.open("rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        return [msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                for _s, _c, _m, msg in reader.iter_decoded_messages(topics=[topic])]
 
 
 def test_ros_environment_defaults_to_localhost() -> None:
@@ -290,8 +306,16 @@ def test_launch_record_checked_from_outside(tmp_path: Path) -> None:
 
     topic = "/cartpole/joint_states"
     got, recorded = after["counts"][topic] - seen["counts"][topic], counts[topic]
+    # What the player delivered, in order, against the bag: docs/bags.md says the first messages can
+    # still be lost to discovery (the player cannot see when the subscriber's reader has matched its
+    # writer) and that nothing after the first message the subscriber gets is ever lost (reliable).
+    bag_stamps, played = _mcap_stamps(bag, topic), after["stamps"][len(seen["stamps"]):]
+    assert len(bag_stamps) == recorded and len(played) == got and played, (len(bag_stamps), got, recorded)
+    lost_first = bag_stamps.index(played[0]) if played[0] in bag_stamps else None
     print(f"cartpole play ({play_s:.1f} s wall): outside subscriber got {got} of {recorded} joint_states "
-          f"({100 * got / recorded:.2f} %)")
+          f"({100 * got / recorded:.2f} %; the first {lost_first} not received)")
+    assert lost_first is not None and played == bag_stamps[lost_first:], (lost_first, got, recorded, play_out)
+    # the start lost to discovery: docs/bags.md asks >= 98 % delivered (README's one run: 7624 of 7624)
     assert got >= 0.98 * recorded, (got, recorded, play_out)
 
 

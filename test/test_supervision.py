@@ -27,7 +27,7 @@ from pathlib import Path
 
 import pytest
 
-from rosgraph import PYTHON, REPO, ros_env, stop, unique_domain_id, wait_until
+from rosgraph import HELD_UP_RAD, PYTHON, REPO, ros_env, stop, unique_domain_id, wait_until
 from test_graph_common import pids_gone
 
 pytestmark = pytest.mark.slow
@@ -35,7 +35,6 @@ pytestmark = pytest.mark.slow
 CARTPOLE = [PYTHON, "-m", "cartpole_ros.cli.main"]
 STARTED = re.compile(r"\[launch\] (?:started|standby) (\S+) \(pid (\d+)\)")
 LOOP_CLOSED = "first valid command: state released"
-THETA_HELD = 0.35  # rad: the controller's default trip; below it the pendulum is held up
 BAD_OUTPUT = ("Traceback", "FATAL", "context is invalid", "Exception in")
 
 
@@ -101,6 +100,19 @@ def theta_series(bag: Path, topic: str = "/cartpole/true_state") -> list[tuple[f
             stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
             out.append((stamp, float(msg.position[1]), (*msg.position, *msg.velocity)))
     return out
+
+
+def header_stamps(bag: Path, topic: str) -> list[float]:
+    """The header stamps (s, as theta_series makes them) of ``topic``'s messages, read with rosbags."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        stamps = [store.deserialize_cdr(raw, conn.msgtype).header.stamp
+                  for conn, _t, raw in (reader.messages(connections=conns) if conns else ())]
+    return [st.sec + 1e-9 * st.nanosec for st in stamps]
 
 
 def log_dir_of(out: Output) -> Path:
@@ -313,7 +325,7 @@ def test_unread_stdout_pipe_does_not_stall_the_loop(tmp_path):
     assert series[-1][0] - series[0][0] > 29.0 and max(gaps) < 1.0
     max_theta = max(abs(th) for _t, th, _s in series)
     print(f"max |theta| over {len(series)} true_state samples: {max_theta:.4f} rad")
-    assert max_theta < 0.1
+    assert max_theta < HELD_UP_RAD
     # every line rcl wrote to its own log file is in the launcher's per-run file of that node
     launch_log = [f"[launch] {line}" for line in (logs / "launch.log").read_text().splitlines()]
     pids = {name: ps[-1] for name, ps in pids_in(launch_log).items() if name.endswith("_node")}
@@ -361,7 +373,7 @@ def test_kill9_of_the_recorder_keeps_the_loop(tmp_path):
     assert "[launch] duration 10 s reached: stopping the nodes" in text
     assert "run incomplete: recorder exited with status -9 (SIGKILL)" in text
     m = re.search(r"max \|theta\| ([\d.]+) rad", text)
-    assert m and float(m.group(1)) < THETA_HELD, text[-2000:]  # held for the whole 10 s
+    assert m and float(m.group(1)) < HELD_UP_RAD, text[-2000:]  # held for the whole 10 s
     series = _recover_and_read(bag, env)
     assert len(series) > 500, len(series)  # what was flushed before the kill
 
@@ -403,7 +415,7 @@ def test_recorder_on_a_full_disk_keeps_the_loop(tmp_path):
         assert len(said) == 1 and "No space left on device" in said[0], said
         assert "[launch] duration 15 s reached: stopping the nodes" in text
         m = re.search(r"max \|theta\| ([\d.]+) rad", text)
-        assert m and float(m.group(1)) < THETA_HELD, text[-2000:]
+        assert m and float(m.group(1)) < HELD_UP_RAD, text[-2000:]
         # recover in place on the still-full disk: done, or -- when even metadata.yaml does not fit
         # after the cut -- one line saying so; then, space freed as the line says, done
         res = subprocess.run([*CARTPOLE, "record", "--recover", str(bag)], env=env, cwd=REPO, capture_output=True,
@@ -598,7 +610,7 @@ def test_second_graph_refused_and_a_namespace_beside_it(tmp_path):
 
         summary = json.loads(rig2_out.lines[-1])
         print("rig2:", {k: summary.get(k) for k in ("max_abs_theta_rad", "samples", "source")})
-        assert summary["max_abs_theta_rad"] < THETA_HELD and summary["samples"]["voltage_cmd"] > 500
+        assert summary["max_abs_theta_rad"] < HELD_UP_RAD and summary["samples"]["voltage_cmd"] > 500
         # the summary is the bag's (the namespaced topics), checked against rosbags' reading of it
         recorded = theta_series(bag, "/rig2/cartpole/true_state")
         assert summary["samples"]["true_state"] == len(recorded) > 500
@@ -636,10 +648,17 @@ def test_plant_exec_driver_in_place_of_plant_node(tmp_path):
     series = theta_series(bag)
     print(f"exec driver + --record: {applied} commands applied by the driver; bag {counts}")
     assert counts["/cartpole/voltage_cmd"] >= applied > 500
-    first_release = next(i for i in range(1, len(series)) if series[i][2] != series[i - 1][2])
-    assert first_release >= 1 and series[0][2] == series[1][2]  # held samples before the loop closed
+    # The loop's start: the plant holds its initial state until a command releases it, so every sample
+    # stamped up to the first command the bag holds (a command carries its sample's stamp) is the first
+    # sample's state, there are such samples, and the state first changes after that command.
+    first_cmd = min(header_stamps(bag, "/cartpole/voltage_cmd"))
+    held = [s for s in series if s[0] <= first_cmd]
+    release = next((i for i in range(1, len(series)) if series[i][2] != series[0][2]), None)
+    print(f"{len(held)} samples recorded up to the first command; the state first changed at sample {release}")
+    assert len(held) >= 2 and all(s[2] == series[0][2] for s in held), held[:3]
+    assert release is not None and series[release][0] > first_cmd
     assert re.search(r"\[launch\] started acme_driver \(pid \d+\)", text)
     assert "[acme_driver] " in text and "[launch] acme_driver stopped (status 0)" in text
     assert list((tmp_path / "logs").glob("*/acme_driver.log"))
     m = re.search(r"max \|theta\| ([\d.]+) rad", text)
-    assert m and float(m.group(1)) < THETA_HELD
+    assert m and float(m.group(1)) < HELD_UP_RAD

@@ -153,7 +153,7 @@ def test_scene_equals_joint_states_of_the_same_stamp(tmp_path):
     try:
         out = tmp_path / "client.jsonl"
         client = _client(port, out, topics=("/cartpole/joint_states", "/cartpole/scene", "/cartpole/scene_tf",
-                                            "/robot_description"), seconds=5.0)
+                                            "/robot_description", "/cartpole/view_status"), seconds=5.0)
         assert _finish(client, 30) == 0, out.read_text()[-3000:]
     finally:
         launch.end()
@@ -196,11 +196,24 @@ def test_scene_equals_joint_states_of_the_same_stamp(tmp_path):
                 q = tfs["pendulum_link"]["rotation"]
                 assert 2 * math.atan2(q["y"], q["w"]) == pytest.approx(theta, abs=1e-12)
     n_js = len(joints)
+    # The server's queue is first in, first out: between two of its status messages (what it logged per
+    # channel, once a second) a client that reads gets every joint state the server logged between them
+    # (docs/view.md; the viewer itself sees fewer than the loop's 500/s on a busy machine: nice +10,
+    # best-effort subscriptions, so the loop's rate is not what is judged here).
+    status, got = [], 0  # (joint states the server had logged, joint states received so far)
+    for r in records:
+        if r["topic"] == "/cartpole/joint_states":
+            got += 1
+        elif r["topic"] == "/cartpole/view_status":
+            status.append((next(n for t, n in r["message"]["logged"].items() if t.endswith("/cartpole/joint_states")),
+                           got))
+    logged = status[-1][0] - status[0][0] if len(status) >= 2 else None
     print(f"client decoded {n_js} joint states, {matched} scene frames matched by stamp; "
-          f"x in the matched frames {min(xs):.4f} .. {max(xs):.4f} m")
-    # Enough to mean something, whatever the load: the viewer runs at nice +10 on best-effort
-    # subscriptions, so on a machine busy with other work it sees fewer than the 2000 samples of 4 s.
-    assert n_js >= 100
+          f"x in the matched frames {min(xs):.4f} .. {max(xs):.4f} m; between the first and last of "
+          f"{len(status)} status messages the server logged {logged} joint states, the client got "
+          f"{status[-1][1] - status[0][1] if logged is not None else None}")
+    assert len(status) >= 2 and status[-1][1] - status[0][1] == logged > 0, status
+    assert n_js >= 100  # enough to mean something, whatever the load
     assert matched >= 20  # the scene at <= 50 Hz
     assert max(xs) - min(xs) > 0.02  # the cart moved (0.3 m step at 2 s): not a constant scene
     desc = [r for r in records if r["topic"] == "/robot_description"]
@@ -398,8 +411,6 @@ STUCK_P50 = (0.15, 0.15)
 def _spread(r: dict) -> float:
     m = r["medians"]
     return max(m.values()) - min(m.values())
-STUCK_P99 = (0.50, 0.5)
-STUCK_OVERRUNS = (2.0, 100)
 
 
 def _excess(r: dict, key: str = "medians") -> float:
@@ -413,12 +424,8 @@ def _p50_allowance(r: dict, control: dict | None) -> float:
 
 
 def _verdicts(r: dict, control: dict | None = None) -> dict[str, bool]:
-    m, q, o = r["medians"], r["p99_medians"], r["overruns"]
-    return {
-        "p50": _excess(r) <= _p50_allowance(r, control),
-        "p99": _excess(r, "p99_medians") <= STUCK_P99[0] * max(q["before"], q["after"]) + STUCK_P99[1],
-        "overruns": o["stuck"] <= STUCK_OVERRUNS[0] * max(o["before"], o["after"]) + STUCK_OVERRUNS[1],
-    }
+    """The stated criterion's verdict (the p50 one only: p99s and missed periods are figures, see above)."""
+    return {"p50": _excess(r) <= _p50_allowance(r, control)}
 
 
 def test_stuck_client_does_not_slow_the_loop(tmp_path):
