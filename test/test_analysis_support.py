@@ -127,6 +127,20 @@ def run_main(*args: str) -> tuple[int, str, str]:
     return code, out.getvalue(), err.getvalue()
 
 
+def main_result(*args: str) -> subprocess.CompletedProcess[str]:
+    """``cartpole ARGS`` through the CLI's own main() in this process, as a CompletedProcess: exit status
+    (argparse's SystemExit, for --help or a refused option, included), stdout, stderr."""
+    from cartpole_ros.cli.main import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
+    return subprocess.CompletedProcess(["cartpole", *args], code, out.getvalue(), err.getvalue())
+
+
 def run_cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
     """``cartpole ARGS`` as a process (no ROS graph is started by these commands)."""
     return subprocess.run([sys.executable, "-m", "cartpole_ros.cli.main", *args], cwd=REPO, capture_output=True,

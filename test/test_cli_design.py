@@ -1,4 +1,10 @@
-"""`cartpole design`: report, JSON, gains file; config/gains.yaml must not be stale."""
+"""`cartpole design`: report, JSON, gains file; config/gains.yaml must not be stale.
+
+Each command line runs through the CLI's own ``main()`` in this process in `make test` (python-control is
+imported once, not once a command: ~2 s of CPU each) and as a real process in the soak tier (issue 24):
+the :func:`cartpole` fixture.  test_core_rig.py runs `cartpole design` as a process in `make test` (exit
+2, one line, no traceback), test_rigs.py its ``--json`` (nothing on stderr).
+"""
 
 import json
 import math
@@ -13,10 +19,17 @@ from cartpole_ros.cli.main import build_parser
 from cartpole_ros.core.errors import CartpoleError
 from cartpole_ros.core.gains import load_gains
 from rosgraph import REPO
+from test_analysis_support import main_result
 
 
-def cartpole(*args):
+def in_a_process(*args):
     return subprocess.run([sys.executable, "-m", "cartpole_ros.cli.main", *args], capture_output=True, text=True, cwd=REPO)
+
+
+@pytest.fixture(params=["main", pytest.param("process", marks=pytest.mark.soak)])
+def cartpole(request):
+    """Runs ``cartpole ARGS`` -> CompletedProcess: in this process (`make test`), as a process (soak)."""
+    return main_result if request.param == "main" else in_a_process
 
 
 # How close a design made here must be to the committed file (docs/design.md, "Gains made on
@@ -44,7 +57,7 @@ def _key(path) -> str:
 
 
 @pytest.mark.parametrize("name,options", [("gains.yaml", ()), ("gains_kalman.yaml", ("--observer", "kalman"))])
-def test_shipped_gains_file_is_the_default_design(tmp_path, name, options):
+def test_shipped_gains_file_is_the_default_design(tmp_path, name, options, cartpole):
     out = tmp_path / name
     proc = cartpole("design", *options, "-o", str(out))
     assert proc.returncode == 0, proc.stderr
@@ -69,7 +82,7 @@ def test_shipped_gains_file_is_the_default_design(tmp_path, name, options):
         assert np.allclose(placed, np.sort(np.exp(np.array(poles) / g["rate_hz"])), rtol=0, atol=1e-7), placed
 
 
-def test_gains_file_content(tmp_path):
+def test_gains_file_content(tmp_path, cartpole):
     out = tmp_path / "g.yaml"
     assert cartpole("design", "--q", "5,1,0,0", "--rate", "250", "-o", str(out)).returncode == 0
     doc = yaml.safe_load(out.read_text())
@@ -127,13 +140,13 @@ def test_malformed_gains_yaml(tmp_path):
         (["--rig", "no_such_rig"], "--rig no_such_rig: no rig of that name (available: paper_table1, quanser_ip02"),
     ],
 )
-def test_design_cli_bad_arguments(args, words):
+def test_design_cli_bad_arguments(args, words, cartpole):
     proc = cartpole("design", *args)
     assert proc.returncode == 2
     assert words in proc.stderr and "Traceback" not in proc.stderr
 
 
-def test_report_names_the_misprints():
+def test_report_names_the_misprints(cartpole):
     proc = cartpole("design")
     assert proc.returncode == 0
     out = proc.stdout
@@ -141,7 +154,7 @@ def test_report_names_the_misprints():
         assert needle in out, needle
 
 
-def test_every_subcommand_has_help():
+def test_every_subcommand_has_help(cartpole):
     parser = build_parser()
     sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
     assert "design" in sub.choices
@@ -150,7 +163,7 @@ def test_every_subcommand_has_help():
         assert proc.returncode == 0 and "usage: cartpole " + name in proc.stdout, name
 
 
-def test_cli_defaults_are_the_documented_ones():
+def test_cli_defaults_are_the_documented_ones(cartpole):
     """README/design.md: default q = (15, 1, 0, 0), R = 1, observer poles -40...-43, 500 Hz.
 
     Behaviour, not constants: `cartpole design --json` without options gives the same design as

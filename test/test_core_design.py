@@ -1,4 +1,9 @@
-"""Control design: LQR, pre-gain, observer, discretisation; checked independently."""
+"""Control design: LQR, pre-gain, observer, discretisation; checked independently.
+
+`cartpole design --json` runs through the CLI's own ``main()`` in this process in `make test` and as a
+real process in the soak tier (issue 24: ~2 s of CPU a process, for the imports); test_rigs.py runs
+``--json`` as a process in `make test` too (nothing on stderr).
+"""
 
 import json
 import subprocess
@@ -11,6 +16,7 @@ import scipy.linalg
 from cartpole_ros.core.design import design, discretise
 from cartpole_ros.core.errors import CartpoleError
 from cartpole_ros.core.rig import RigParams
+from test_analysis_support import main_result
 
 
 def table1_model():
@@ -112,12 +118,16 @@ def test_bad_design_inputs(kwargs, words):
         design(RigParams(), **kwargs)
 
 
+def _in_a_process(*args):
+    return subprocess.run([sys.executable, "-m", "cartpole_ros.cli.main", *args], capture_output=True, text=True)
+
+
+@pytest.mark.parametrize("process", [False, pytest.param(True, marks=pytest.mark.soak)], ids=["main", "process"])
 @pytest.mark.parametrize("q1", [1, 5, 15])
-def test_cli_json_agrees_with_independent_computation(q1):
-    out = subprocess.run(
-        [sys.executable, "-m", "cartpole_ros.cli.main", "design", "--q", f"{q1},1,0,0", "--r", "1", "--json"],
-        capture_output=True, text=True, check=True,
-    ).stdout
+def test_cli_json_agrees_with_independent_computation(q1, process):
+    done = (_in_a_process if process else main_result)("design", "--q", f"{q1},1,0,0", "--r", "1", "--json")
+    assert done.returncode == 0, done.stderr
+    out = done.stdout
     j = json.loads(out)
     A, B = table1_model()
     K, Nbar = independent_lqr(A, B, (q1, 1, 0, 0), 1.0)

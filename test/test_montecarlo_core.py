@@ -4,6 +4,11 @@ Checked against independent computations: a hand-written loop over the core clas
 (PlantSimulator, DiscreteObserver, StateFeedbackController) for simulate()'s
 transport delay, numpy's own SeedSequence streams for the per-case draws, and
 trajectories built by hand for the fault / end-stop / saturation metrics.
+
+The refused command lines run through the CLI's own ``main()`` in this process in `make test` and as
+real processes in the soak tier (issue 24: ~2 s of CPU a process, for the imports): the :func:`cli`
+fixture.  The run that writes the Parquet table is test_montecarlo_dask.py's (one run, the
+fixed cost of a run is its start).
 """
 
 from __future__ import annotations
@@ -27,6 +32,18 @@ from cartpole_ros.core.rig import RigParams
 from cartpole_ros.core.simulate import simulate
 
 from rosgraph import PYTHON, REPO
+from test_analysis_support import main_result
+
+
+def _in_a_process(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", *args], cwd=REPO, capture_output=True, text=True,
+                          timeout=120)
+
+
+@pytest.fixture(params=["main", pytest.param("process", marks=pytest.mark.soak)])
+def cli(request):
+    """Runs ``cartpole ARGS`` -> CompletedProcess: in this process (`make test`), as a process (soak)."""
+    return main_result if request.param == "main" else _in_a_process
 
 
 # --------------------------------------------------------------------------- specs
@@ -93,43 +110,18 @@ def test_normal_reaching_impossible_values_is_refused():
     (["--r", "2"], ["--r", "--q"]),
     (["--graph", "-1"], ["--graph"]),
 ])
-def test_cli_errors_are_one_line_exit_2(argv, words, tmp_path):
-    res = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "montecarlo", "-o", str(tmp_path / "o"), *argv],
-                         cwd=REPO, capture_output=True, text=True, timeout=120)
+def test_cli_errors_are_one_line_exit_2(argv, words, tmp_path, cli):
+    res = cli("montecarlo", "-o", str(tmp_path / "o"), *argv)
     assert res.returncode == 2, res.stdout + res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in res.stderr and all(w in lines[0] for w in words), res.stderr
     assert not (tmp_path / "o").exists()  # nothing started, nothing written
 
 
-def test_sweep_grid_errors_exit_2(tmp_path):
+def test_sweep_grid_errors_exit_2(tmp_path, cli):
     for grid, word in (("q9=1,2", "unknown key 'q9'"), ("M=1:2", "cannot read"), ("r=0,1", "'r'")):
-        res = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "sweep", "--grid", grid, "-o", str(tmp_path / "o")],
-                             cwd=REPO, capture_output=True, text=True, timeout=120)
+        res = cli("sweep", "--grid", grid, "-o", str(tmp_path / "o"))
         assert res.returncode == 2 and word in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
-
-
-def test_the_run_writes_the_parquet_table(tmp_path):
-    """docs/montecarlo.md: results.parquet holds the table of results.csv (pyarrow is pinned in
-    requirements.txt): pyarrow reads it back, every cell as the CSV wrote it, in the CSV's column order."""
-    import csv
-
-    import pyarrow.parquet as pq
-
-    from cartpole_ros.tools.montecarlo.results import cell
-
-    out = tmp_path / "mc"
-    res = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "montecarlo", "--cases", "4", "--duration", "1.5",
-                          "--step", "0.5", "--workers", "1", "--tol", "M=20%", "-o", str(out)],
-                         cwd=REPO, capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stdout + res.stderr
-    assert f"wrote {out / 'results.parquet'}" in res.stdout, res.stdout
-    table = pq.read_table(out / "results.parquet")
-    with (out / "results.csv").open(newline="") as f:
-        rows = list(csv.reader(f))
-    assert table.column_names == rows[0] and table.num_rows == len(rows) - 1 == 4
-    assert dict(zip(table.column_names, (str(t) for t in table.schema.types)))["held"] == "bool"
-    assert [[cell(v) for v in r.values()] for r in table.to_pylist()] == rows[1:]
 
 
 # --------------------------------------------------------------------------- cases

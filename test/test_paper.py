@@ -1,20 +1,22 @@
 """`cartpole paper` (issue 4): the paper's runs through the graph, figures and the table.
 
-``test_paper_graph_equals_simulate``: docs/paper.md says every run equals the ideal loop
-``simulate()`` bit for bit over the 15001 samples of 30 s.  The test runs the three kinds
-of run (state feedback without N-bar, with N-bar, observer with N-bar) for the full 30 s
-with q1 = 1 (the slowest design: 2 % settling at 17.5 s, the largest excursion) and
-compares every sample of the bags with ``simulate()`` computed here — not with the
-``max_dev_vs_simulate`` that ``paper.py`` computes.  q1 = 5 and 15 change only the gains
-of the same code paths; running all nine for 30 s takes 3-10 min on this 2-core machine
-(199 s unloaded), too long for every ``make test``: ``cartpole paper`` itself prints the
-check for all nine.
+docs/paper.md says every run equals the ideal loop ``simulate()`` bit for bit.
+:func:`_assert_runs_equal_simulate` compares every sample of the bags with ``simulate()`` computed
+here (not with the ``max_dev_vs_simulate`` that ``paper.py`` computes, which must also be 0) for the
+three kinds of run, i.e. the three code paths: state feedback without N-bar, with N-bar, observer with
+N-bar.
 
-``test_paper_short`` (q1 = 15, 2 simulated seconds): every figure is a PNG, the table
-has one row per run with the metric columns, the run without N-bar moves the cart the
-wrong way (towards r / K_x < 0), the observer run differs from the state-feedback run.
-`--reuse` re-draws from the bags without running anything; an existing bag without
-`--reuse` is refused.
+``test_paper_short`` (``make test``; q1 = 15, 1 simulated second, 501 samples a run): the three code
+paths bit for bit, every figure is a PNG, the table has one row per run with the metric columns, the
+run without N-bar moves the cart the wrong way (towards r / K_x < 0; -13 mm at 1 s in simulate()),
+the observer run differs from the state-feedback run (by 6e-5 m at 1 s).  `--reuse` re-draws from the
+bags without running anything; an existing bag without `--reuse` is refused.
+
+``test_paper_graph_equals_simulate`` (soak tier, issue 24): the same comparison for the full 30 s
+(15001 samples) with q1 = 1 (the slowest design: 2 % settling at 17.5 s, the largest excursion):
+three lockstep runs of 30 s take 2.5-3 min on this 2-core machine.  q1 = 5 and 15 change only the
+gains of the same code paths; running all nine for 30 s takes 3-10 min (199 s unloaded), too long for
+any tier: ``cartpole paper`` itself prints the check for all nine.
 """
 
 from __future__ import annotations
@@ -33,9 +35,10 @@ pytestmark = pytest.mark.slow
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 FIGS = ("fig8_cart_position_no_nbar.png", "fig9_pendulum_angle_no_nbar.png", "fig10_cart_position_nbar.png",
         "fig11_pendulum_angle_nbar.png")
+SHORT_S = "1"  # simulated seconds of each run of test_paper_short
 
 
-def _paper(out: Path, *extra: str, q1: str = "15", duration: str = "2", timeout: float = 180,
+def _paper(out: Path, *extra: str, q1: str = "15", duration: str = SHORT_S, timeout: float = 180,
            env=None) -> subprocess.CompletedProcess:
     return subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "paper", "-o", str(out), "--q1", q1,
                            "--duration", duration, *extra], cwd=REPO, env=env or ros_env(unique_domain_id()),
@@ -78,10 +81,9 @@ def _check_against_simulate(bag: Path, q1: float, observer: bool, nbar: bool, du
     return n
 
 
-def test_paper_graph_equals_simulate(tmp_path: Path) -> None:
-    out = tmp_path / "paper"
-    res = _paper(out, q1="1", duration="30", timeout=1200)
-    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+def _assert_runs_equal_simulate(out: Path, q1: float, duration: float) -> list[dict]:
+    """The three runs of ``cartpole paper -o OUT --q1 Q1 --duration DURATION``, in the order of the code
+    paths, each equal to simulate() at every sample, and paper.py's own check agrees; returns the runs."""
     runs = json.loads((out / "runs.json").read_text())["runs"]
     assert [(r["observer"], r["nbar"]) for r in runs] == [(False, False), (False, True), (True, True)]
     for r in runs:
@@ -90,11 +92,20 @@ def test_paper_graph_equals_simulate(tmp_path: Path) -> None:
         log = (out / "logs" / f"{r['name']}.log").read_text()
         summary = [ln for ln in log.splitlines() if "lockstep timeouts" in ln]
         try:
-            n = _check_against_simulate(out / r["bag"], 1.0, r["observer"], r["nbar"], 30.0)
+            n = _check_against_simulate(out / r["bag"], q1, r["observer"], r["nbar"], duration)
         except AssertionError as exc:
             raise AssertionError(f"{exc}\n{r['name']}: {summary}") from None
-        assert n == r["samples"] == 15001
+        assert n == r["samples"] == round(duration * 500) + 1
         assert r["max_dev_vs_simulate"] == {"x_m": 0.0, "theta_rad": 0.0, "u_v": 0.0}, r  # and paper.py agrees
+    return runs
+
+
+@pytest.mark.soak
+def test_paper_graph_equals_simulate(tmp_path: Path) -> None:
+    out = tmp_path / "paper"
+    res = _paper(out, q1="1", duration="30", timeout=1200)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert [r["samples"] for r in _assert_runs_equal_simulate(out, 1.0, 30.0)] == [15001] * 3
 
 
 def test_paper_short(tmp_path: Path) -> None:
@@ -103,11 +114,10 @@ def test_paper_short(tmp_path: Path) -> None:
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     for name in FIGS:
         assert (out / name).read_bytes()[:8] == PNG_MAGIC, name
-    runs = json.loads((out / "runs.json").read_text())["runs"]
+    runs = _assert_runs_equal_simulate(out, 15.0, float(SHORT_S))
     assert [r["name"] for r in runs] == ["q1-15_sf-nonbar", "q1-15_sf-nbar", "q1-15_obs-nbar"]
     for r in runs:
-        assert r["samples"] == 1001  # 2 s at 500 Hz, both ends
-        assert _check_against_simulate(out / r["bag"], 15.0, r["observer"], r["nbar"], 2.0) == 1001
+        assert r["samples"] == 501  # 1 s at 500 Hz, both ends
         assert (out / r["bag"] / "metadata.yaml").is_file() and (out / r["bag"] / "params.yaml").is_file()
     nonbar, nbar, obs = (r["metrics"] for r in runs)
     assert nonbar["final_value_m"] < 0 < nbar["final_value_m"]  # without N-bar: the wrong side

@@ -2,6 +2,12 @@
 
 Independent figures: the IP02's c1, c2, resolution and the paper rig's resolution are
 computed here from the constants the issue quotes, not taken from the code under test.
+
+`cartpole design` and the refused `cartpole launch` lines (refused before anything starts) run
+through the CLI's own ``main()`` in this process in `make test` (python-control is imported once,
+not once a command: ~2 s of CPU each) and as real processes in the soak tier (issue 24): the
+:func:`cli` fixture.  `design --json` (nothing on stderr) and one refused launch run as processes
+in both tiers.
 """
 
 import json
@@ -18,6 +24,7 @@ import yaml
 from cartpole_ros.core.errors import CartpoleError
 from cartpole_ros.core.rig import RigParams, load_rig, validate_rig_dict
 from rosgraph import REPO
+from test_analysis_support import main_result
 
 RIGS = REPO / "config" / "rigs"
 IP02 = RIGS / "quanser_ip02.yaml"
@@ -37,6 +44,20 @@ def cartpole(*args, env=None, timeout=120):
     finally:
         stop(proc)
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+@pytest.fixture(params=["main", pytest.param("process", marks=pytest.mark.soak)])
+def cli(request, monkeypatch):
+    """Runs ``cartpole ARGS`` -> CompletedProcess: through main() in this process (`make test`; its
+    environment is os.environ, which :func:`isolated` sets, with a ROS domain of its own should a launch
+    wrongly start a graph), or as a process (soak)."""
+    if request.param == "process":
+        return cartpole
+    from rosgraph import unique_domain_id
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(unique_domain_id()))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return lambda *args, env=None: main_result(*args)
 
 
 @pytest.fixture
@@ -124,8 +145,8 @@ def test_rig_names_user_folder_and_files(isolated, tmp_path):
 
 # --------------------------------------------------------------------------- design report
 
-def test_ip02_report_has_its_own_figures_and_nothing_of_table_1():
-    proc = cartpole("design", "--rig", "quanser_ip02")
+def test_ip02_report_has_its_own_figures_and_nothing_of_table_1(cli):
+    proc = cli("design", "--rig", "quanser_ip02")
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout
     c1 = 7.67e-3 * 7.67e-3 / (2.6 * (6.35e-3 / 3.71) ** 2)
@@ -138,11 +159,11 @@ def test_ip02_report_has_its_own_figures_and_nothing_of_table_1():
         assert banned not in out, banned
 
 
-def test_default_report_still_compares_with_the_paper():
-    out = cartpole("design").stdout
+def test_default_report_still_compares_with_the_paper(cli):
+    out = cli("design").stdout
     for needle in ("Open-loop poles          computed     paper", "Eq. (74) O", "q1 =   15", "c2 = K_t / (R_a r_1) = 0.1 N/V"):
         assert needle in out, needle
-    forced = cartpole("design", "--rig", "quanser_ip02", "--paper").stdout
+    forced = cli("design", "--rig", "quanser_ip02", "--paper").stdout
     assert "paper (Eq. 73)" in forced and "the paper's rig is Table 1, not this one" in forced
 
 
@@ -153,9 +174,9 @@ def test_design_json_stays_clean_for_any_rig():
     assert doc["rate_hz"] == 500.0 and len(doc["Kd"][0]) == 4
 
 
-def test_design_output_names_the_rig(tmp_path):
+def test_design_output_names_the_rig(tmp_path, cli):
     out = tmp_path / "g.yaml"
-    proc = cartpole("design", "--rig", "quanser_ip02", "-o", str(out))
+    proc = cli("design", "--rig", "quanser_ip02", "-o", str(out))
     assert proc.returncode == 0
     assert "gains for rig quanser_ip02" in proc.stderr
     rec = yaml.safe_load(out.read_text())["/**"]["ros__parameters"]
@@ -176,49 +197,49 @@ def _refused(proc):
     return lines[0]
 
 
-def test_gains_from_another_rig_refused(isolated, tmp_path):
+def test_gains_from_another_rig_refused(isolated, tmp_path, cli):
     gains = tmp_path / "ip02.yaml"
-    assert cartpole("design", "--rig", "quanser_ip02", "-o", str(gains), env=isolated).returncode == 0
+    assert cli("design", "--rig", "quanser_ip02", "-o", str(gains), env=isolated).returncode == 0
     line = _refused(cartpole("launch", "--rig", "paper_table1", "--params", str(gains), "--lockstep",
                              "--duration", "1", env=isolated))
     assert "designed for rig config/rigs/quanser_ip02.yaml" in line and "not for paper_table1" in line
 
 
-def test_stale_gains_after_editing_the_rig_refused(isolated, tmp_path):
+def test_stale_gains_after_editing_the_rig_refused(isolated, tmp_path, cli):
     rig = tmp_path / "myrig.yaml"
     shutil.copy(IP02, rig)
     gains = tmp_path / "g.yaml"
-    assert cartpole("design", "--rig", str(rig), "-o", str(gains), env=isolated).returncode == 0
+    assert cli("design", "--rig", str(rig), "-o", str(gains), env=isolated).returncode == 0
     rig.write_text(rig.read_text().replace("M: 0.38 ", "M: 0.40 "))
-    line = _refused(cartpole("launch", "--params", str(gains), "--lockstep", "--duration", "1", env=isolated))
+    line = _refused(cli("launch", "--params", str(gains), "--lockstep", "--duration", "1", env=isolated))
     assert "stale gains" in line and str(rig) in line
 
 
-def test_gains_for_another_rate_refused(isolated, tmp_path):
+def test_gains_for_another_rate_refused(isolated, tmp_path, cli):
     gains = tmp_path / "g250.yaml"
-    assert cartpole("design", "--rate", "250", "-o", str(gains), env=isolated).returncode == 0
-    line = _refused(cartpole("launch", "--params", str(gains), "--rate", "500", "--lockstep", "--duration", "1",
+    assert cli("design", "--rate", "250", "-o", str(gains), env=isolated).returncode == 0
+    line = _refused(cli("launch", "--params", str(gains), "--rate", "500", "--lockstep", "--duration", "1",
                              env=isolated))
     assert "designed for 250 Hz, not --rate 500 Hz" in line
 
 
-def test_partial_params_file_refused_naming_the_keys(isolated, tmp_path):
+def test_partial_params_file_refused_naming_the_keys(isolated, tmp_path, cli):
     doc = yaml.safe_load((REPO / "config" / "gains.yaml").read_text())
     del doc["controller_node"]["ros__parameters"]["K"]
     del doc["/**"]["ros__parameters"]["rig"]["voltage_limit"]
     del doc["/**"]["ros__parameters"]["design"]  # a hand-made file: no design record to check
     path = tmp_path / "partial.yaml"
     path.write_text(yaml.safe_dump(doc))
-    line = _refused(cartpole("launch", "--params", str(path), "--lockstep", "--duration", "1", env=isolated))
+    line = _refused(cli("launch", "--params", str(path), "--lockstep", "--duration", "1", env=isolated))
     assert "incomplete parameter file" in line and "controller_node: K" in line
     assert "rig.voltage_limit" in line and "not filled from the package's Table 1" in line
 
 
-def test_reference_beyond_the_rail_refused(isolated):
-    line = _refused(cartpole("launch", "--rig", "quanser_ip02", "--lockstep", "--duration", "5",
+def test_reference_beyond_the_rail_refused(isolated, cli):
+    line = _refused(cli("launch", "--rig", "quanser_ip02", "--lockstep", "--duration", "5",
                              "--reference-step", "0.39@1", env=isolated))
     assert "--reference-step 0.39@1" in line and "beyond the rail" in line and "|r| must be <= 0.207 m" in line
-    line = _refused(cartpole("launch", "--rig", "quanser_ip02", "-p", "controller:reference:=-0.5",
+    line = _refused(cli("launch", "--rig", "quanser_ip02", "-p", "controller:reference:=-0.5",
                              "--duration", "5", env=isolated))
     assert "controller reference: -0.5 m is beyond the rail" in line
 

@@ -3,7 +3,10 @@ and the run's duration, and a frame at a known instant shows the pendulum at the
 
 The duration and the recorded angles are read here with the independent `mcap` readers
 (mcap + mcap_ros2), not with cartpole_ros's bag code; the drawn angle is taken from the
-drawing's own data (the rod's Line2D coordinates, the cart's Rectangle)."""
+drawing's own data (the rod's Line2D coordinates, the cart's Rectangle).
+
+The GIF is drawn at 2 fps in `make test` (25 frames of the 12.3 s run: ~3 s) and at 10 fps in the
+soak tier (124 frames: ~11 s); the count and each frame's duration follow from the rate either way."""
 
 from __future__ import annotations
 
@@ -17,7 +20,6 @@ import pytest
 from rosgraph import REPO
 
 BAG = REPO / "bags" / "demo"
-FPS = 10
 
 
 def _stamps_and_angles(topic):
@@ -41,16 +43,33 @@ def joint_stamps():
     return [s for s, _, _ in _stamps_and_angles("/cartpole/joint_states")]
 
 
-def test_gif_frame_count_is_fps_times_duration(tmp_path, joint_stamps):
+@pytest.fixture(scope="module")
+def truth():
+    """The recorded /cartpole/true_state samples (stamp, x, theta), read once for the module."""
+    return _stamps_and_angles("/cartpole/true_state")
+
+
+@pytest.fixture(scope="module")
+def demo_run():
+    """(rig, the run as animate loads it), loaded once for the module; each test draws its own figure."""
+    from cartpole_ros.tools.view.animate import load_run
+    from cartpole_ros.tools.view.bridge import rig_from_params_file
+
+    rig, ref0 = rig_from_params_file(BAG / "params.yaml")
+    return rig, load_run(BAG, rig, ref0)
+
+
+@pytest.mark.parametrize("fps", [2, pytest.param(10, marks=pytest.mark.soak)])
+def test_gif_frame_count_is_fps_times_duration(tmp_path, joint_stamps, fps):
     from PIL import Image
 
     out = tmp_path / "demo.gif"
     done = subprocess.run([sys.executable, "-m", "cartpole_ros.cli.main", "animate", str(BAG), "-o", str(out),
-                           "--fps", str(FPS)], cwd=REPO, capture_output=True, text=True, timeout=1200)
+                           "--fps", str(fps)], cwd=REPO, capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, done.stderr
     assert done.stderr == ""  # no progress line: stderr is not a terminal here
     duration = (joint_stamps[-1] - joint_stamps[0]) / 1e9
-    expected = math.floor(duration * FPS) + 1
+    expected = math.floor(duration * fps) + 1
     with Image.open(out) as gif:
         assert gif.format == "GIF"
         frames = gif.n_frames
@@ -58,20 +77,19 @@ def test_gif_frame_count_is_fps_times_duration(tmp_path, joint_stamps):
         for k in range(frames):
             gif.seek(k)
             durations.append(gif.info["duration"])
-    print(f"run {duration:.3f} s at {FPS} fps -> {frames} frames (expected {expected}); {out.stat().st_size} bytes")
+    print(f"run {duration:.3f} s at {fps} fps -> {frames} frames (expected {expected}); {out.stat().st_size} bytes")
     assert frames == expected
-    assert set(durations) == {1000 / FPS}
+    assert set(durations) == {1000 / fps}
     assert f"{expected} frames" in done.stdout
 
 
 @pytest.mark.parametrize("at", [1.0, 3.3, 5.0, 8.75])
-def test_frame_shows_the_recorded_angle(at, joint_stamps):
-    from cartpole_ros.tools.view.animate import RigDrawing, load_run
-    from cartpole_ros.tools.view.bridge import rig_from_params_file
+def test_frame_shows_the_recorded_angle(at, joint_stamps, truth, demo_run):
+    from cartpole_ros.tools.view.animate import RigDrawing
     from cartpole_ros.tools.view.scene import geometry_from_rig
 
-    rig, ref0 = rig_from_params_file(BAG / "params.yaml")
-    drawing = RigDrawing(load_run(BAG, rig, ref0), geometry_from_rig(rig))
+    rig, run = demo_run
+    drawing = RigDrawing(run, geometry_from_rig(rig))
     drawing.draw(at)
     (bx0, bx1), (bz0, bz1) = drawing.rod.get_data()
     drawn_theta = math.atan2(bx1 - bx0, bz1 - bz0)  # from vertical, positive towards +x
@@ -81,7 +99,6 @@ def test_frame_shows_the_recorded_angle(at, joint_stamps):
 
     # The recorded state at that instant: the latest /cartpole/true_state sample at or before
     # t0 + at, t0 = the first joint-state stamp (mcap's reading of the bag).
-    truth = _stamps_and_angles("/cartpole/true_state")
     t_abs = joint_stamps[0] + round(at * 1e9)
     stamps = np.array([s for s, _, _ in truth])
     i = int(np.searchsorted(stamps, t_abs, side="right")) - 1
