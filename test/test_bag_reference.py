@@ -56,18 +56,28 @@ def test_reference_bag_reads_back() -> None:
     assert np.max(np.abs(s.voltage_cmd.v)) <= 12.0
 
 
-def test_reference_bag_independent_mcap_reader() -> None:
+@functools.lru_cache(maxsize=1)
+def _decoded() -> dict[str, list]:
+    """topic -> [(log time, decoded message)] of every record of the bag, read once with the independent
+    mcap readers (no project code)."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
+    rows: dict[str, list] = {}
+    with (BAG / "demo.mcap").open("rb") as fh:
+        for _s, channel, message, msg in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            rows.setdefault(channel.topic, []).append((message.log_time, msg))
+    return rows
+
+
+def test_reference_bag_independent_mcap_reader() -> None:
     with open_bag(BAG) as bag:
         expected = {t: i.count for t, i in bag.info.topics.items()}
-    counts: dict[str, int] = {}
-    with (BAG / "demo.mcap").open("rb") as fh:
-        for _s, channel, _m, msg in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
-            counts[channel.topic] = counts.get(channel.topic, 0) + 1
-            if channel.topic in LOOP:
-                assert all(math.isfinite(v) for v in [*msg.position, *msg.velocity, *msg.effort])
+    rows = _decoded()
+    counts = {topic: len(msgs) for topic, msgs in rows.items()}
+    for topic in LOOP:
+        for _log, msg in rows[topic]:
+            assert all(math.isfinite(v) for v in [*msg.position, *msg.velocity, *msg.effort])
     assert counts == {t: n for t, n in expected.items() if n}
 
 
@@ -103,13 +113,7 @@ def _half_digit(key: str) -> float:
 @functools.lru_cache(maxsize=1)
 def _independent() -> dict[str, float]:
     """The README's figures computed here from the raw MCAP records (mcap readers, numpy): no project code."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
-    rows: dict[str, list] = {}
-    with (BAG / "demo.mcap").open("rb") as fh:
-        for _s, channel, message, msg in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
-            rows.setdefault(channel.topic, []).append((message.log_time, msg))
+    rows = _decoded()
     out: dict[str, float] = {f"count:{t}": len(v) for t, v in rows.items()}
 
     def stamp(msg) -> int:
@@ -185,9 +189,17 @@ def test_reference_bag_analyze_equals_the_independent_figures() -> None:
     assert r["estimation_rms"]["x_m"] < 0.005
 
 
-def test_reference_bag_cli_analyze_json() -> None:
-    res = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "analyze", str(BAG), "--json"], cwd=REPO,
-                         capture_output=True, text=True, timeout=60)
+@pytest.mark.parametrize("how", ["main", pytest.param("process", marks=pytest.mark.soak)])
+def test_reference_bag_cli_analyze_json(how: str) -> None:
+    """`cartpole analyze --json` through the CLI's own main() in this process (`make test`), as a process
+    (the soak; test_record_graph runs it as a process in both tiers)."""
+    from test_analysis_support import main_result
+
+    if how == "main":
+        res = main_result("analyze", str(BAG), "--json")
+    else:
+        res = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "analyze", str(BAG), "--json"], cwd=REPO,
+                             capture_output=True, text=True, timeout=60)
     assert res.returncode == 0 and res.stderr == "", res.stderr
     r = json.loads(res.stdout)
     for key in ("settling_time_s", "overshoot_pct", "steady_state_error_m", "max_abs_theta_rad", "max_abs_voltage_v"):

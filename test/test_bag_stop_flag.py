@@ -3,9 +3,13 @@
 The recorder that would not stop (4 full runs in ~35): its SIGINT handler called
 ``threading.Event.set()`` while the main thread was inside that Event's ``wait()`` holding its lock,
 and waited for the lock forever (docs/reliability.md, "A process that will not stop").  Here the
-main thread polls ``wait(0)`` as fast as it can while a timer thread sends it SIGINT, 2000 times;
+main thread polls ``wait(0)`` as fast as it can while a timer thread sends it SIGINT, N times;
 a handler that takes a lock deadlocks within the first few hundred (with ``threading.Event`` in
-its place the run did not end in 20 s, 3 runs of 3; with the flag: 2000 in ~6 s)."""
+its place the run did not end in 20 s, 3 runs of 3; with the flag: 2000 in ~6 s).
+
+Tiers (issue 24): `make test` sends 200, the soak 2000.  200 are forty times what the deadlock
+needed: with ``threading.Event`` (plus a no-op ``close``) in the flag's place, 12 runs of 12 hung
+within their first 5 signals (the last iteration printed: none, 0, 1, 2 or 3)."""
 
 from __future__ import annotations
 
@@ -14,13 +18,16 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parent.parent
 
 HAMMER = textwrap.dedent(
     """
-    import os, random, signal, threading
+    import os, random, signal, sys, threading
     from cartpole_ros.orchestration.bag.common import StopFlag
-    for i in range(2000):
+    N = int(sys.argv[1])
+    for i in range(N):
         with StopFlag() as stop:
             t = threading.Timer(random.uniform(0, 0.002), os.kill, (os.getpid(), signal.SIGINT))
             t.start()
@@ -28,18 +35,19 @@ HAMMER = textwrap.dedent(
                 pass
             t.join()
             assert stop.signal == signal.SIGINT
-    print("done 2000", flush=True)
+    print(f"done {N}", flush=True)
     """
 )
 
 
-def test_a_signal_during_wait_never_deadlocks_the_stop_flag():
+@pytest.mark.parametrize("n", [200, pytest.param(2000, marks=pytest.mark.soak)])
+def test_a_signal_during_wait_never_deadlocks_the_stop_flag(n):
     try:
-        res = subprocess.run([sys.executable, "-c", HAMMER], cwd=REPO, capture_output=True, text=True,
+        res = subprocess.run([sys.executable, "-c", HAMMER, str(n)], cwd=REPO, capture_output=True, text=True,
                              timeout=120, start_new_session=True)
     except subprocess.TimeoutExpired:  # subprocess.run has SIGKILLed it
-        raise AssertionError("the stop flag deadlocked: 2000 SIGINTs not handled in 120 s") from None
-    assert res.returncode == 0 and "done 2000" in res.stdout, res.stderr[-2000:]
+        raise AssertionError(f"the stop flag deadlocked: {n} SIGINTs not handled in 120 s") from None
+    assert res.returncode == 0 and f"done {n}" in res.stdout, res.stderr[-2000:]
 
 
 def test_wait_returns_on_set_and_times_out_otherwise():

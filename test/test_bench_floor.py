@@ -1,4 +1,10 @@
-"""The timing floor ring (issue 5 item 3a): runs, measures, and always cleans up."""
+"""The timing floor ring (issue 5 item 3a): runs, measures, and always cleans up.
+
+Tiers (issue 24): `make test` measures over 1 s windows (200 periods of the 200 Hz ring, a few
+hundred lockstep cycles: enough for every figure the checks compare), the soak over the 3 s of
+before; the tests that kill a child at the window's start are the same in both (the window's
+length does not matter there).
+"""
 
 from __future__ import annotations
 
@@ -47,20 +53,25 @@ def test_format_cpu_list_is_what_parse_cpu_list_reads():
     assert parse_cpu_list(format_cpu_list({3, 1})) == {1, 3}
 
 
+# The window asked for, s: 1 in `make test`, 3 in the soak.
+WINDOW_S = [pytest.param(1, id="1s"), pytest.param(3, id="3s", marks=pytest.mark.soak)]
+
+
 @pytest.mark.slow
-def test_floor_ring_measures_and_cleans_up():
+@pytest.mark.parametrize("window_s", WINDOW_S)
+def test_floor_ring_measures_and_cleans_up(window_s):
     seen: dict = {}
-    res = run_floor(200, 3, domain_id=DOMAIN_ID, on_started=seen.update)
-    assert res["floor_samples"] > 300
+    res = run_floor(200, window_s, domain_id=DOMAIN_ID, on_started=seen.update)
+    assert res["floor_samples"] > 100 * window_s  # half the window's 200 Hz periods
     for key in ("floor_p50_ms", "floor_p99_ms", "floor_max_ms"):
         assert math.isfinite(res[key]) and res[key] > 0, (key, res[key])
     assert res["floor_p50_ms"] <= res["floor_p99_ms"] <= res["floor_max_ms"]
     # Missed periods (the module's doc): samples answered after the next one (overruns) or never (lost),
     # plus periods the timer skipped, as a share of all periods of the window -- and the window's periods
-    # are its length at the rate, counted here from the window the plant reports (3 s asked for).
+    # are its length at the rate, counted here from the window the plant reports (window_s asked for).
     sent, lost, overruns, skipped = (res[f"floor_{k}"] for k in ("sent", "lost", "overruns", "skipped"))
     periods = sent + skipped
-    assert res["floor_window_s"] >= 3.0 and abs(periods - res["floor_window_s"] * 200) <= 1, (periods, res)
+    assert res["floor_window_s"] >= window_s and abs(periods - res["floor_window_s"] * 200) <= 1, (periods, res)
     assert res["floor_samples"] == sent - lost and 0 <= overruns <= sent - lost, res
     assert res["floor_missed_period_pct"] == pytest.approx(100.0 * (lost + overruns + skipped) / periods), res
     assert set(res["floor_cpu_pct"]) == {"plant", "observer", "controller"}
@@ -72,14 +83,15 @@ def test_floor_ring_measures_and_cleans_up():
 
 
 @pytest.mark.slow
-def test_lockstep_floor_runs_back_to_back_and_cleans_up():
+@pytest.mark.parametrize("window_s", WINDOW_S)
+def test_lockstep_floor_runs_back_to_back_and_cleans_up(window_s):
     """No timer: each sample goes out as the last command comes back, over the window asked for
-    (3 s, seen from here).  (Beside two CPU-bound processes the cycle's median was 0.57 ms but its mean
-    1.46 ms: a long tail, so cycles/s is not 1 / median and is not checked against it.)"""
+    (window_s, seen from here).  (Beside two CPU-bound processes the cycle's median was 0.57 ms but its
+    mean 1.46 ms: a long tail, so cycles/s is not 1 / median and is not checked against it.)"""
     seen: dict = {}
-    res = run_floor(500, 3, domain_id=DOMAIN_ID, lockstep=True, on_started=seen.update)
+    res = run_floor(500, window_s, domain_id=DOMAIN_ID, lockstep=True, on_started=seen.update)
     n, per_s = res["floor_lockstep_cycles"], res["floor_lockstep_cycles_per_s"]
-    assert abs(n / 3.0 - per_s) <= 0.1 * per_s, (n, per_s)  # the window is the 3 s asked for
+    assert abs(n / window_s - per_s) <= 0.1 * per_s, (n, per_s)  # the window is the window_s asked for
     # back to back: a sample goes out only once the last one is answered, so none of the window is
     # left unanswered (a timer would run ahead of a slow ring and leave samples behind)
     assert res["floor_lockstep_unanswered"] == 0 and n > 100

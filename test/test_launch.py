@@ -221,16 +221,17 @@ def test_sigint_to_launcher_is_forwarded_exit_0(standin, tmp_path):
 
 
 def test_discovery_range_default_and_user_value_and_cpu_affinity(standin):
+    # 1 s: the stand-in prints its environment at start-up (as in test_prefixes_every_line_and_duration_exits_0)
     env = {k: v for k, v in os.environ.items() if k != "ROS_AUTOMATIC_DISCOVERY_RANGE"}
-    launcher, out = _launcher(standin, {"plant": "ok"}, duration=2.0, env=env, cpu_affinity="0")
+    launcher, out = _launcher(standin, {"plant": "ok"}, duration=1.0, env=env, cpu_affinity="0")
     assert launcher.run() == 0
     assert "[plant_node] env LOCALHOST cpus [0]" in out.getvalue()
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
-    launcher, out = _launcher(standin, {"plant": "ok"}, duration=2.0, env=env, cpu_affinity=None)
+    launcher, out = _launcher(standin, {"plant": "ok"}, duration=1.0, env=env, cpu_affinity=None)
     assert launcher.run() == 0
     all_cpus = sorted(os.sched_getaffinity(0))
     assert f"[plant_node] env OFF cpus {all_cpus}" in out.getvalue()
-    launcher, out = _launcher(standin, {"plant": "ok"}, duration=2.0)  # default: one CPU, the lowest allowed
+    launcher, out = _launcher(standin, {"plant": "ok"}, duration=1.0)  # default: one CPU, the lowest allowed
     assert launcher.run() == 0
     assert f"cpus [{all_cpus[0]}]" in out.getvalue()
 
@@ -677,7 +678,7 @@ def test_lockstep_stops_only_once_the_last_sample_is_answered(standin, monkeypat
 
     fake = _LockstepClient(answer_after_s)
     monkeypatch.setattr(client, "GraphClient", lambda *a, **k: fake)
-    monkeypatch.setattr(supervise, "LAST_ANSWER_WAIT_S", 3.0)
+    monkeypatch.setattr(supervise, "LAST_ANSWER_WAIT_S", 2.0)  # the answer at 1.5 s comes 0.5 s into it
     launcher, out = _launcher(standin, {"plant": "ok", "observer": "ok", "controller": "ok"},
                               duration=1.0, lockstep=True)
     assert launcher.client is None
@@ -690,8 +691,8 @@ def test_lockstep_stops_only_once_the_last_sample_is_answered(standin, monkeypat
         assert fake.answered_at is not None and fake.answered_at - fake.started >= answer_after_s
         assert "did not answer" not in text
     else:
-        assert "[launch] the loop did not answer the last sample within 3 s" in text[:stopped], text
-        assert time.monotonic() - t >= 3.0
+        assert "[launch] the loop did not answer the last sample within 2 s" in text[:stopped], text
+        assert time.monotonic() - t >= 2.0
     assert text.count("did not answer the last sample") <= 1
 
 

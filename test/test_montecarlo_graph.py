@@ -5,6 +5,14 @@ Independent checks: the trajectories are read back from the bag (rosbags), compa
 sample by sample with simulate(); the controller node's own fault latch is seen in the
 bag (0 V from the fault sample on), where the metrics' fault rule put it; the bag opens
 with `cartpole analyze` like any run.
+
+Tiers (issue 24): `make test` makes one graph-path run, the fault case for 1.5 simulated s (the
+trip latches at sample 619, 1.238 s: 132 samples of 0 V after it), ~25 s beside two CPU-bound
+processes; `make soak` runs the three cases for 3 s each (held with noise, the fault, 250 Hz) and
+the CLI's graph path (`cartpole montecarlo --graph 2`: two lockstep runs on a Dask cluster, the
+fast path and the report; 50-120 s on the loaded machine, where one run of it was all of this
+file's share of `make test`): the same run_graph_case and compare, with the CLI's choice of the
+worst cases, their domain ids, graph.csv and the summary around them.
 """
 
 from __future__ import annotations
@@ -39,10 +47,15 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("case", CASES, ids=["noise", "fault", "250Hz"])
-def test_graph_equals_simulate_on_every_metric(case: mc_cases.Case, tmp_path: Path) -> None:
+@pytest.mark.parametrize("case,duration", [
+    pytest.param(CASES[1], 1.5, id="fault-1.5s"),
+    pytest.param(CASES[0], 3.0, id="noise", marks=pytest.mark.soak),
+    pytest.param(CASES[1], 3.0, id="fault", marks=pytest.mark.soak),
+    pytest.param(CASES[2], 3.0, id="250Hz", marks=pytest.mark.soak),
+])
+def test_graph_equals_simulate_on_every_metric(case: mc_cases.Case, duration: float, tmp_path: Path) -> None:
     src = from_gains_file(config_path("gains.yaml"))
-    sc = evaluate.Scenario(duration=3.0, step=0.5, theta_trip=src.theta_trip_rad)
+    sc = evaluate.Scenario(duration=duration, step=0.5, theta_trip=src.theta_trip_rad)
     ds = evaluate.make_designs(src, [case])
     fast = evaluate.evaluate_fast(case, ds, src.rig, sc, src.initial_estimate)
     graph = run_graph_case(case, ds, src.rig, sc, src.initial_estimate, str(tmp_path), unique_domain_id())
@@ -81,6 +94,7 @@ def test_graph_equals_simulate_on_every_metric(case: mc_cases.Case, tmp_path: Pa
     assert ana.returncode == 0, ana.stdout + ana.stderr
 
 
+@pytest.mark.soak
 def test_cli_graph_path_worst_cases(tmp_path: Path) -> None:
     base = consecutive_domain_ids(2)[0]  # base + 1 is ours too (the two graph runs)
     out = tmp_path / "mc"

@@ -8,13 +8,19 @@
    name the domain and range on start-up, and warn when no publisher is found.
    Tested: `cartpole record` beside a real `cartpole launch` records every loop
    topic; a recorder on an empty domain warns (after 5 s and at the end).
-2. `cartpole launch --duration 15 --record DIR` in real time, watched by an
+2. `cartpole launch --duration D --record DIR` in real time, watched by an
    independent subscriber (plain rclpy in its own process: this file run as a
    script, no cartpole_ros import); the bag is read with the independent MCAP
-   readers (`mcap` + `mcap_ros2`, not rosbags, not the project's code): >= 99 % of
-   what the subscriber saw, per topic, finite values; `cartpole analyze --json`
+   readers (`mcap` + `mcap_ros2`, not rosbags, not the project's code): every
+   message the subscriber saw, per topic, finite values; `cartpole analyze --json`
    has the metric keys; `cartpole play DIR` watched from outside (the plant gone)
-   delivers >= 98 % of the bag's /cartpole/joint_states.
+   delivers the bag from the first message received on, >= 98 % of its
+   /cartpole/joint_states.
+
+Both observe one launch (issue 24: tests that only observe a running graph share it): the
+free-standing recorder and the outside subscriber are started before `cartpole launch
+--duration D --summary --record DIR`, the recorder on an empty domain beside them.  `make
+test`: D = 6 s (~3000 messages a loop topic); `make soak`: D = 15 s (~7500).
 """
 
 from __future__ import annotations
@@ -196,29 +202,47 @@ def test_ros_environment_defaults_to_localhost() -> None:
     assert ros_environment(env) == "ROS_DOMAIN_ID=57, discovery LOCALHOST"
 
 
-def test_record_beside_launch(tmp_path: Path) -> None:
-    """`cartpole record` beside a real `cartpole launch` records every loop topic; a
-    recorder on another (empty) domain says so instead of writing an empty bag silently."""
+# Seconds of the shared launch: `make test` 6 s, the soak 15 s.  6 s is the least the free-standing
+# recorder needs: a topic such a recorder finds later loses its start (docs/bags.md), and discovery of a
+# new process takes up to 2.5 s plus the 0.5 s rescan; with 4 s a CI run's state_estimate joined 2.55 s
+# late and had 952 of the 1000 asked for (joint_states 2225).
+LAUNCH_S = [pytest.param(6.0, id="6s"), pytest.param(15.0, id="15s", marks=pytest.mark.soak)]
+
+
+@pytest.fixture(scope="module", params=LAUNCH_S)
+def recorded_launch(request, tmp_path_factory) -> dict:
+    """One real-time ``cartpole launch --duration D --summary --record BAG`` observed from outside, before
+    and while it runs: a free-standing ``cartpole record`` on its domain, an outside subscriber (this file
+    as a script), and a ``cartpole record --duration 6.5`` on an empty domain; then, the launch over,
+    ``cartpole play BAG`` watched by the same subscriber.  Returns what each of them said and wrote."""
+    duration = request.param
+    tmp_path = tmp_path_factory.mktemp(f"record_{duration:g}s")
     domain, other = unique_domain_id(), unique_domain_id()
     env, env_other = ros_env(domain), ros_env(other)
-    bag, empty = tmp_path / "bag", tmp_path / "empty"
+    free_bag, empty, bag = tmp_path / "free", tmp_path / "empty", tmp_path / "run"
+    seen_path = tmp_path / "seen.json"
+    r: dict = {"duration": duration, "domain": domain, "other": other, "env": env, "free_bag": free_bag,
+               "bag": bag}
     with processes() as procs:
-        rec = start([*CARTPOLE, "record", "-o", str(bag)], env, stderr=subprocess.PIPE)
+        # one outside watcher for both halves: the run, then the replay
+        watcher = _watcher(env, seen_path)
+        procs.append(watcher)
+        rec = start([*CARTPOLE, "record", "-o", str(free_bag)], env, stderr=subprocess.PIPE)
         procs.append(rec)
         lonely = start([*CARTPOLE, "record", "-o", str(empty), "--duration", "6.5"], env_other,
                        stderr=subprocess.PIPE)
         procs.append(lonely)
-        # --summary: the duration counts from the loop closing (a slow start does not eat it).
-        # 6 s: a topic this recorder finds later loses its start (docs/bags.md), and discovery of a
-        # new process takes up to 2.5 s plus the 0.5 s rescan; with 4 s a CI run's state_estimate
-        # joined 2.55 s late and had 952 of the 1000 asked for (joint_states 2225).
-        launch = start([*CARTPOLE, "launch", "--duration", "6", "--summary"], env)
-        procs.append(launch)
         err_lines: list[str] = []
         reader = threading.Thread(target=lambda: err_lines.extend(iter(rec.stderr.readline, "")), daemon=True)
         reader.start()
-        launch_out, _ = launch.communicate(timeout=60)
-        assert launch.returncode == 0, _why(launch_out)
+        # --summary: the duration counts from the loop closing (a slow start does not eat it).
+        t0 = time.monotonic()
+        launch = start([*CARTPOLE, "launch", "--duration", f"{duration:g}", "--summary", "--record", str(bag)], env)
+        procs.append(launch)
+        out, _ = launch.communicate(timeout=60 + 2 * duration)
+        r["launch_s"] = time.monotonic() - t0
+        assert launch.returncode == 0, _why(out)
+        r["out"] = out
 
         def publishers_gone() -> bool:
             """The recorder's own report: every loop topic matched to 0 publishers (all sent)."""
@@ -230,66 +254,66 @@ def test_record_beside_launch(tmp_path: Path) -> None:
             return all(last.get(t) == "0" for t in LOOP_TOPICS)
 
         wait_until(publishers_gone, 30, what="the recorder to see the loop's publishers gone")
-        stop(rec, grace=10.0)
+        stop(rec, grace=10.0)  # before the replay: it records the launch only
         reader.join(timeout=10)
-        rec_out, rec_err = rec.stdout.read(), "".join(err_lines)
+        r["rec_returncode"], r["rec_err"] = rec.returncode, "".join(err_lines)
+        r["seen"] = _snapshot(watcher, seen_path)
+        # replay with the plant gone, watched by the same outside subscriber
+        t0 = time.monotonic()
+        play = start([*CARTPOLE, "play", str(bag)], env)
+        procs.append(play)
+        r["play_out"], _ = play.communicate(timeout=60 + 2 * duration)
+        r["play_s"] = time.monotonic() - t0
+        assert play.returncode == 0, r["play_out"]
+        r["after"] = _end_watcher(watcher, seen_path)
         lonely_out, lonely_err = lonely.communicate(timeout=30)
-    assert rec.returncode == 0, rec_err
-    assert f"on ROS_DOMAIN_ID={domain}, discovery LOCALHOST" in rec_err
-    counts, nonfinite = _mcap_read(bag)
+        r["lonely"] = (lonely.returncode, lonely_out, lonely_err)
+    return r
+
+
+def test_record_beside_launch(recorded_launch: dict) -> None:
+    """`cartpole record` beside a real `cartpole launch` records every loop topic; a
+    recorder on another (empty) domain says so instead of writing an empty bag silently."""
+    r = recorded_launch
+    rec_err, other = r["rec_err"], r["other"]
+    assert r["rec_returncode"] == 0, rec_err
+    assert f"on ROS_DOMAIN_ID={r['domain']}, discovery LOCALHOST" in rec_err
+    counts, nonfinite = _mcap_read(r["free_bag"])
     # A free-standing recorder finds topics by periodic discovery, and the launcher starts
     # the observer last, so a topic can join up to ~3 s after the loop closes: > 1000 of the
     # ~3000 samples of 6 s asks for the topic to have joined within ~4 s
     # (`cartpole launch --record` is the lossless way: see the next test).
-    print(f"\nfree-standing recorder beside a 6 s launch: {counts}")
+    print(f"\nfree-standing recorder beside a {r['duration']:g} s launch: {counts}")
     assert counts.get("/cartpole/joint_states", 0) > 1000, (counts, rec_err)
     for topic in LOOP_TOPICS:
         assert counts.get(topic, 0) > 1000, (topic, counts, rec_err)
     assert not nonfinite
     # the recorder on the empty domain: a warning naming its domain, and at the end
-    assert lonely.returncode == 0, lonely_err
+    returncode, lonely_out, lonely_err = r["lonely"]
+    assert returncode == 0, lonely_err
     assert f"no publisher of a recorded topic found after 5 s on ROS_DOMAIN_ID={other}" in lonely_err
     assert "warning: no messages recorded" in lonely_err
     assert "recorded 0 messages" in lonely_out
 
 
-def test_launch_record_checked_from_outside(tmp_path: Path) -> None:
-    domain = unique_domain_id()
-    env = ros_env(domain)
-    bag = tmp_path / "run"
-    seen_path = tmp_path / "seen.json"
-    with processes() as procs:
-        # one outside watcher for both halves: the run, then the replay
-        watcher = _watcher(env, seen_path)
-        procs.append(watcher)
-        t0 = time.monotonic()
-        launch = start([*CARTPOLE, "launch", "--duration", "15", "--record", str(bag)], env)
-        procs.append(launch)
-        out, _ = launch.communicate(timeout=90)
-        launch_s = time.monotonic() - t0
-        assert launch.returncode == 0, _why(out)
-        seen = _snapshot(watcher, seen_path)
-        counts, nonfinite = _mcap_read(bag)
-        # replay with the plant gone, watched by the same outside subscriber
-        t0 = time.monotonic()
-        play = start([*CARTPOLE, "play", str(bag)], env)
-        procs.append(play)
-        play_out, _ = play.communicate(timeout=60)
-        play_s = time.monotonic() - t0
-        assert play.returncode == 0, play_out
-        after = _end_watcher(watcher, seen_path)
+def test_launch_record_checked_from_outside(recorded_launch: dict) -> None:
+    r = recorded_launch
+    out, bag, env, seen, after, play_out = r["out"], r["bag"], r["env"], r["seen"], r["after"], r["play_out"]
+    launch_s, play_s, duration = r["launch_s"], r["play_s"], r["duration"]
+    counts, nonfinite = _mcap_read(bag)
     assert "plant released" in out
     assert (bag / "metadata.yaml").is_file() and (bag / "params.yaml").is_file()
     assert f"[launch] bag {bag} closed (mcap)" in out
 
     report = {t: (counts.get(t, 0), seen["counts"][t]) for t in LOOP_TOPICS}
-    print(f"launch --duration 15 --record: {launch_s:.1f} s wall; bag vs outside subscriber: {report}")
+    print(f"launch --duration {duration:g} --record: {launch_s:.1f} s wall; bag vs outside subscriber: {report}")
     # docs/bags.md: the bag holds every message the subscriber saw, and the recorder's own count
     # is what its file holds (a message counted but not written, or dropped, turns this red)
     rows = (line.split() for line in out.splitlines() if line.startswith("[recorder]"))
     said = {row[1]: int(row[2]) for row in rows if len(row) == 3 and row[1] in LOOP_TOPICS}
     for topic, (in_bag, outside) in report.items():
-        assert outside > 5000, (topic, report)  # 15 s at 500 Hz = 7500
+        # two thirds of D s at 500 Hz: 2000 of ~3000 (6 s), 5000 of ~7500 (15 s)
+        assert outside > 2 / 3 * duration * 500, (topic, report)
         assert in_bag >= outside, (topic, report)
         assert said.get(topic) == in_bag, (topic, said, report)
     assert not nonfinite and not any(seen["nonfinite"].values()), (nonfinite, seen["nonfinite"])
@@ -356,7 +380,12 @@ def test_launch_record_plumbing(tmp_path: Path) -> None:
     assert load_gains(params)["Nbar"] == 1.0 and initial_reference(params) == 1.0
 
 
-def test_launch_record_refusals(tmp_path: Path) -> None:
+@pytest.mark.parametrize("how", ["main", pytest.param("process", marks=pytest.mark.soak)])
+def test_launch_record_refusals(tmp_path: Path, monkeypatch, how: str) -> None:
+    """Refused before anything starts: through the CLI's own main() in this process (`make test`), as
+    a process (the soak)."""
+    from test_analysis_support import main_result
+
     (tmp_path / "exists").mkdir()
     for args, expect in (
         (["--record", str(tmp_path / "exists")], "already exists"),
@@ -364,7 +393,13 @@ def test_launch_record_refusals(tmp_path: Path) -> None:
         (["--record", str(tmp_path / "bag"), "--nodes", "observer,controller"], "needs the plant"),
         (["--remap", "controller:state_estimate"], "NODE:FROM:=TO"),
     ):
-        res = subprocess.run([*CARTPOLE, "launch", "--duration", "1", *args], cwd=REPO, capture_output=True,
-                             text=True, timeout=60, env=ros_env(unique_domain_id()))
+        env = ros_env(unique_domain_id())
+        if how == "main":  # were anything started after all, on a domain of its own
+            for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+                monkeypatch.setenv(key, env[key])
+            res = main_result("launch", "--duration", "1", *args)
+        else:
+            res = subprocess.run([*CARTPOLE, "launch", "--duration", "1", *args], cwd=REPO, capture_output=True,
+                                 text=True, timeout=60, env=env)
         assert res.returncode == 2 and expect in res.stderr and "Traceback" not in res.stderr, (args, res.stderr)
     assert not (tmp_path / "bag").exists() and list((tmp_path / "exists").iterdir()) == []

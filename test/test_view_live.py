@@ -10,6 +10,16 @@ FileDescriptorSet.  No cartpole_ros code runs in it.  `make setup` installs it (
 * a client that stops reading for 10 s: the plant's sample -> command latency (its own figures,
   per 1 s window on /diagnostics and for the whole run) is compared with a run without it, and
   the stuck client is seen to lose frames (the server drops for it, it does not wait).
+
+Tiers (issue 24): ``make test`` runs one launch, ``cartpole launch --namespace rig2 --view``,
+shared by the tests that only observe it (the scene check on the rig's /rig2/... topics, the
+namespace check), and ``cartpole play --view`` of the last 6.6 s of bags/demo.  ``make soak``
+runs the scene check on a launch in the default namespace (the same property, another
+parametrization) and the stuck-client measurement: two launches of 3 x 10 s phases.  It is not
+made short: the server drops for a stuck client only once the loopback buffers (up to 2.8 MB
+seen) and its 1024-message queue are full, and 10 s of stall are just about that (in the runs
+of docs/view.md some 10 s stalls overflowed them, others fitted), and the criterion is the
+median of >= 5 one-second windows per phase against a control run of the same length.
 """
 
 from __future__ import annotations
@@ -148,33 +158,59 @@ def _start_view_launch(tmp_path, extra_args, duration):
     return launch, port
 
 
-def test_scene_equals_joint_states_of_the_same_stamp(tmp_path):
-    launch, port = _start_view_launch(tmp_path, ["--reference-step", "0.3@2"], duration=60)  # ended when the client is done
+RIG2 = "/rig2"  # the namespace of the shared launch
+
+
+@pytest.fixture(scope="module")
+def rig2_view(tmp_path_factory):
+    """One ``cartpole launch --namespace rig2 --reference-step 0.3@2 --view PORT`` for the tests that
+    only observe a running graph (the scene check of `make test`, the namespace check): (launch, port).
+    The first test's client starts as the loop closes, so it sees the step at 2 s.  Ended (SIGINT)
+    when the module is done."""
+    launch, port = _start_view_launch(tmp_path_factory.mktemp("rig2_view"),
+                                      ["--namespace", "rig2", "--reference-step", "0.3@2"], duration=600)
     try:
-        out = tmp_path / "client.jsonl"
-        client = _client(port, out, topics=("/cartpole/joint_states", "/cartpole/scene", "/cartpole/scene_tf",
-                                            "/robot_description", "/cartpole/view_status"), seconds=5.0)
-        assert _finish(client, 30) == 0, out.read_text()[-3000:]
+        yield launch, port
     finally:
         launch.end()
+
+
+@pytest.mark.parametrize("ns", [pytest.param(RIG2, id="rig2"), pytest.param("", id="default", marks=pytest.mark.soak)])
+def test_scene_equals_joint_states_of_the_same_stamp(tmp_path, request, ns):
+    """The scene equals the joint states of the same stamp; `make test` on the shared /rig2 launch
+    (the namespace test's), the soak on a launch of its own in the default namespace."""
+    own = not ns
+    if own:
+        launch, port = _start_view_launch(tmp_path, ["--reference-step", "0.3@2"], duration=60)  # ended when the client is done
+    else:
+        launch, port = request.getfixturevalue("rig2_view")  # ended by the fixture
+    try:
+        out = tmp_path / "client.jsonl"
+        client = _client(port, out, topics=(f"{ns}/cartpole/joint_states", f"{ns}/cartpole/scene",
+                                            f"{ns}/cartpole/scene_tf", f"{ns}/robot_description",
+                                            f"{ns}/cartpole/view_status"), seconds=5.0)
+        assert _finish(client, 30) == 0, out.read_text()[-3000:]
+    finally:
+        if own:
+            launch.end()
     records, summary = _records(out)
     assert summary is not None and summary["serverName"], out.read_text()[-2000:]
     adv = summary["advertised"]
-    assert adv["/cartpole/joint_states"] == {"schemaName": "sensor_msgs/msg/JointState", "encoding": "cdr",
-                                             "schemaEncoding": "ros2msg"}
-    assert adv["/diagnostics"]["schemaName"] == "diagnostic_msgs/msg/DiagnosticArray"
-    assert adv["/cartpole/scene"]["schemaName"] == "foxglove.SceneUpdate"
-    assert adv["/cartpole/scene_tf"]["schemaName"] == "foxglove.FrameTransforms"
+    assert adv[f"{ns}/cartpole/joint_states"] == {"schemaName": "sensor_msgs/msg/JointState", "encoding": "cdr",
+                                                  "schemaEncoding": "ros2msg"}
+    assert adv["/diagnostics"]["schemaName"] == "diagnostic_msgs/msg/DiagnosticArray"  # absolute in any namespace
+    assert adv[f"{ns}/cartpole/scene"]["schemaName"] == "foxglove.SceneUpdate"
+    assert adv[f"{ns}/cartpole/scene_tf"]["schemaName"] == "foxglove.FrameTransforms"
 
     joints = {}
     for r in records:
-        if r["topic"] == "/cartpole/joint_states":
+        if r["topic"] == f"{ns}/cartpole/joint_states":
             m = r["message"]
             i, j = m["name"].index("cart"), m["name"].index("pendulum")
             joints[_ns(m["header"]["stamp"])] = (m["position"][i], m["position"][j])
     matched, xs = 0, []
     for r in records:
-        if r["topic"] == "/cartpole/scene":
+        if r["topic"] == f"{ns}/cartpole/scene":
             ents = {e["id"]: e for e in r["message"]["entities"]}
             cart, pend = ents["cart"], ents["pendulum"]
             stamp = _ns(cart["timestamp"], "seconds", "nanos")
@@ -187,7 +223,7 @@ def test_scene_equals_joint_states_of_the_same_stamp(tmp_path):
             assert set(ents) >= {"rail", "cart", "pendulum", "reference"}
             matched += 1
             xs.append(x)
-        elif r["topic"] == "/cartpole/scene_tf":
+        elif r["topic"] == f"{ns}/cartpole/scene_tf":
             tfs = {t["childFrameId"]: t for t in r["message"]["transforms"]}
             stamp = _ns(tfs["cart_link"]["timestamp"], "seconds", "nanos")
             if stamp in joints:
@@ -202,9 +238,9 @@ def test_scene_equals_joint_states_of_the_same_stamp(tmp_path):
     # best-effort subscriptions, so the loop's rate is not what is judged here).
     status, got = [], 0  # (joint states the server had logged, joint states received so far)
     for r in records:
-        if r["topic"] == "/cartpole/joint_states":
+        if r["topic"] == f"{ns}/cartpole/joint_states":
             got += 1
-        elif r["topic"] == "/cartpole/view_status":
+        elif r["topic"] == f"{ns}/cartpole/view_status":
             status.append((next(n for t, n in r["message"]["logged"].items() if t.endswith("/cartpole/joint_states")),
                            got))
     logged = status[-1][0] - status[0][0] if len(status) >= 2 else None
@@ -216,7 +252,7 @@ def test_scene_equals_joint_states_of_the_same_stamp(tmp_path):
     assert n_js >= 100  # enough to mean something, whatever the load
     assert matched >= 20  # the scene at <= 50 Hz
     assert max(xs) - min(xs) > 0.02  # the cart moved (0.3 m step at 2 s): not a constant scene
-    desc = [r for r in records if r["topic"] == "/robot_description"]
+    desc = [r for r in records if r["topic"] == f"{ns}/robot_description"]
     assert desc and '<joint name="cart" type="prismatic">' in desc[-1]["message"]["data"]
 
 
@@ -428,11 +464,16 @@ def _verdicts(r: dict, control: dict | None = None) -> dict[str, bool]:
     return {"p50": _excess(r) <= _p50_allowance(r, control)}
 
 
+@pytest.mark.soak
 def test_stuck_client_does_not_slow_the_loop(tmp_path):
     """Two launches of the same length: the control run (the client reads all 30 s) and the
     stuck run (it stops reading for the middle 10 s).  The plant's latency windows come from an
     outside watcher (rclpy on /diagnostics), the client and the watcher run niced off the loop's
-    CPU, like the viewer."""
+    CPU, like the viewer.
+
+    Soak tier (issue 24): ~90 s, and a load episode of the shared machine in one phase of either run
+    moves the medians by milliseconds (docs/view.md: the control-spread clause); beside other
+    developers' test runs (load average 6-8) one stuck run went 6.45 -> 9.35 ms before -> stuck."""
     control = _stall_run(tmp_path, "control", stuck=False)
     stuck = _stall_run(tmp_path, "stuck", stuck=True)
     print(_describe(control))
@@ -465,13 +506,18 @@ def test_stuck_client_does_not_slow_the_loop(tmp_path):
     assert _verdicts(stuck, control)["p50"], (_verdicts(stuck, control), _describe(stuck), _describe(control))
 
 
+# The client reads 3 s once the player says it plays; the last 6.6 s of the 12.6 s bag leave it room
+# for a slow start (its node process) and save the player 6 s of messages nobody reads.
+PLAY_START_S = 6.0
+
+
 def test_play_view_serves_the_replayed_bag(tmp_path):
     """`cartpole play bags/demo --view PORT`: the recorded joint states reach Foxglove's client
     and the scene shows the recorded x and theta of the same stamp."""
     env = ros_env(unique_domain_id())
     port = _free_port()
     play = subprocess.Popen([sys.executable, "-m", "cartpole_ros.cli.main", "play", str(REPO / "bags" / "demo"),
-                             "--view", str(port)], env=env, cwd=REPO, stdout=subprocess.PIPE,
+                             "--start", str(PLAY_START_S), "--view", str(port)], env=env, cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(l.rstrip("\n") for l in play.stdout), daemon=True)
@@ -516,16 +562,14 @@ def test_play_view_serves_the_replayed_bag(tmp_path):
     assert set(joints) <= recorded
 
 
-def test_view_follows_the_graph_namespace(tmp_path):
-    """`cartpole launch --namespace rig2 --view`: the viewer serves the rig's /rig2/... topics."""
-    launch, port = _start_view_launch(tmp_path, ["--namespace", "rig2"], duration=60)  # ended when the client is done
-    try:
-        out = tmp_path / "client.jsonl"
-        client = _client(port, out, topics=("/rig2/cartpole/joint_states", "/rig2/cartpole/scene",
-                                            "/rig2/robot_description"), seconds=2.5)
-        assert _finish(client, 30) == 0, out.read_text()[-3000:] + "\n".join(launch.lines)
-    finally:
-        launch.end()
+def test_view_follows_the_graph_namespace(tmp_path, rig2_view):
+    """`cartpole launch --namespace rig2 --view`: the viewer serves the rig's /rig2/... topics
+    (the module's shared launch)."""
+    launch, port = rig2_view
+    out = tmp_path / "client.jsonl"
+    client = _client(port, out, topics=("/rig2/cartpole/joint_states", "/rig2/cartpole/scene",
+                                        "/rig2/robot_description"), seconds=2.5)
+    assert _finish(client, 30) == 0, out.read_text()[-3000:] + "\n".join(launch.lines)
     records, summary = _records(out)
     assert "/rig2/cartpole/joint_states" in summary["advertised"], summary["advertised"]
     assert "/cartpole/joint_states" not in summary["advertised"]
