@@ -1,5 +1,9 @@
 """Record with `cartpole record`, read back (rosbags and the independent mcap readers),
-and what a SIGKILLed recorder leaves (salvaged with `cartpole record --recover`)."""
+and what a SIGKILLed recorder leaves (salvaged with `cartpole record --recover`).
+
+The SIGKILL of a recording process runs for mcap in `make test` and for sqlite3 in the soak tier (issue 24): the
+same kill of the same process; what each storage's checkpoint leaves and its salvage are checked for both
+storages in-process in test_bag_errors.py (test_checkpoint_bounds_what_a_kill_loses)."""
 
 from __future__ import annotations
 
@@ -247,7 +251,7 @@ def _sqlite_committed(path: Path) -> int:
         return 0
 
 
-@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+@pytest.mark.parametrize("storage", ["mcap", pytest.param("sqlite3", marks=pytest.mark.soak)])
 def test_sigkill_then_recover(tmp_path: Path, storage: str) -> None:
     """SIGKILL: what was flushed before the kill (every --flush-period) is salvaged."""
     from std_msgs.msg import Float64

@@ -6,6 +6,14 @@ Every check is asserted.  Timing: the suite runs with ``--loaded-host`` here (th
 CI machines): ``rate_jitter`` then holds the median sample period to 10 % of the declared one and lets the mean
 rate fall to half, for the periods a loaded host drops (docs/hardware.md#the-conformance-suite); the
 ``wrong_rate`` mutation shows that it still fails a driver running at the wrong rate.
+
+Two tiers (issue 24): each suite run is a real-time run of ~6 s (its phases take 5 s).  `make test` runs two
+clean drivers (the mutations' own test driver, whose passing makes each mutation's failure mean something, and
+plant_node over the serial link, as on a rig) and the two mutations whose checks have thresholds to get wrong
+(rate statistics under ``--loaded-host``, the watchdog's timing); the soak tier runs the rest of the mutation
+set (each fails its own check; ``wrong_clock`` alone takes ~50 s: with the stamps on the wrong clock the
+suite's phases wait out their caps), the other three drivers (driver code already run, over another backend)
+and the second declared-parameter case (another rule over the same transport).
 """
 
 from __future__ import annotations
@@ -71,9 +79,15 @@ DRIVERS = {
     "plant-serial": (lambda link: _plant(f"serial:{link}"), True),
     "plant-example": (lambda link: _plant("example"), False),
 }
+SOAK_DRIVERS = ("test-driver-serial", "plant-sim", "plant-example")  # a driver kept, over another backend
 
 
-@pytest.mark.parametrize("name", list(DRIVERS))
+def _tiered(names, soak):
+    """``names`` as parameters, the ones in ``soak`` marked for the soak tier."""
+    return [pytest.param(n, marks=pytest.mark.soak) if n in soak else n for n in names]
+
+
+@pytest.mark.parametrize("name", _tiered(DRIVERS, SOAK_DRIVERS))
 def test_driver_passes_the_suite(tmp_path, name):
     driver, serial = DRIVERS[name]
     results, out = run_suite(tmp_path, driver, serial)
@@ -92,9 +106,12 @@ MUTATIONS = {
     "wrong_clock": "stamps_clock",
     "wrong_rate": "rate_jitter",
 }
+# `make test`: the checks with a threshold that could be set too loose -- statistics (rate_jitter, loosened by
+# --loaded-host) and timing (watchdog); the rules that refuse a command are plain comparisons. Soak: the full set.
+MAKE_TEST_MUTATIONS = ("wrong_rate", "no_watchdog")
 
 
-@pytest.mark.parametrize("fault", list(MUTATIONS))
+@pytest.mark.parametrize("fault", _tiered(MUTATIONS, set(MUTATIONS) - set(MAKE_TEST_MUTATIONS)))
 def test_each_mutation_fails_its_check(tmp_path, fault):
     results, out = run_suite(tmp_path, lambda link: _test_driver("example", fault))
     check = MUTATIONS[fault]
@@ -113,11 +130,13 @@ def test_cli_errors_are_one_line(tmp_path):
 
 @pytest.mark.parametrize("declare, words", [
     (('sensor_rate_hz="fast"',), "/conformance_driver: parameter sensor_rate_hz must be a number, got str 'fast'"),
-    (("rig.encoder_counts_cart=0",), "/conformance_driver: no cart encoder declared"),
+    pytest.param(("rig.encoder_counts_cart=0",), "/conformance_driver: no cart encoder declared",
+                 marks=pytest.mark.soak),
 ])
 def test_unusable_declared_parameters_are_one_line(tmp_path, declare, words):
     """What a driver declares reaches the suite over GetParameters as a user's driver sends it: a value the
-    suite cannot use is one line naming the parameter, exit 2 (the pure rules: test_conformance_declared.py)."""
+    suite cannot use is one line naming the parameter, exit 2 (the pure rules: test_conformance_declared.py;
+    the second case, soak tier, is another rule over the same transport)."""
     env = ros_env(unique_domain_id())
     with processes() as procs:
         drv = start(_test_driver("example", declare=declare), env)

@@ -15,12 +15,19 @@ criterion is checked for the shipped rig (where the graph must end where the ide
 quantised simulation ends, and may miss 2 % only when that simulation misses it too;
 no xfail) and for the same rig with a fine (2^20-count) pendulum encoder, where it is
 a property of the control design alone.
+
+Two lengths (issue 24; a lockstep second costs 1-2 s of wall time here): `make test` runs the shipped rig for
+4 s with the step seen at t = 1.5 s (the held pendulum, the estimate, x(t) equal to the ideal simulation at each
+of the 2001 samples, the end where the simulation ends); the soak tier runs it for 15 s with the step at 3 s
+(the step settled: the 2 % criterion means something only there) and the fine-encoder run (the same graph on
+another encoder: the 2 % criterion of the control design, which needs the 15 s).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import re
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -35,23 +42,35 @@ from cartpole_ros.orchestration.launch import default_params_path
 from cartpole_ros.core.rig import default_rig_path, load_rig
 from cartpole_ros.core.simulate import simulate, step_reference
 
-DURATION = 15.0  # s of simulated time (the step settles in ~10 s)
 FINE_COUNTS = 2**20
 THETA0 = 0.02
 
 
-def _run(tmp_path_factory, plant_params: dict):
+class Length(NamedTuple):
+    duration: float  # s of simulated time
+    step_at: float  # sample time at which external_check publishes the step
+
+
+SHORT = Length(4.0, 1.5)
+FULL = Length(15.0, STEP_AT)  # the step settles in ~10 s
+
+
+def _run(tmp_path_factory, plant_params: dict, length: Length):
     tmp = tmp_path_factory.mktemp("graph")
     run = run_graph(
         tmp,
-        duration=DURATION,
+        duration=length.duration,
         lockstep=True,
         node_params={"plant": {"paused": True, **plant_params}},
-        check_args=["--step", STEP, "--at", STEP_AT, "--unpause", "plant_node", "--min-messages", 1000],
+        check_args=["--step", STEP, "--at", length.step_at, "--unpause", "plant_node", "--min-messages", 1000],
         timeout=120.0,
+        # The launcher's check for a second graph (3.5 s of discovery when there is none) is not what is
+        # judged here: test_supervision.py's test_second_graph_refused_and_a_namespace_beside_it is.
+        graph_check=False,
     )
-    print(f"lockstep graph: {DURATION:g} s simulated in {run.wall_s:.1f} s wall; launcher status {run.status}")
+    print(f"lockstep graph: {length.duration:g} s simulated in {run.wall_s:.1f} s wall; launcher status {run.status}")
     assert run.status == 0, run.output[-4000:]
+    run.length = length
     return run
 
 
@@ -62,20 +81,21 @@ def _ideal(run, counts=None):
     d = shipped_design(rig)  # the gains the nodes run, bit for bit (a new design differs in the last digits elsewhere)
     g = load_gains(default_params_path())
     t_step = effective_step_time(run, g["K"], g["Nbar"], g["voltage_limit"])
-    sim = simulate(d, DURATION, step_reference(STEP, t_step), initial_state=(0.0, THETA0, 0.0, 0.0))
+    sim = simulate(d, run.length.duration, step_reference(STEP, t_step), initial_state=(0.0, THETA0, 0.0, 0.0))
     return sim, t_step
 
 
-@pytest.fixture(scope="module")
-def shipped(tmp_path_factory):
-    run = _run(tmp_path_factory, {})
+@pytest.fixture(scope="module", params=[pytest.param(SHORT, id="4s"),
+                                        pytest.param(FULL, id="15s", marks=pytest.mark.soak)])
+def shipped(request, tmp_path_factory):
+    run = _run(tmp_path_factory, {}, request.param)
     sim, t_step = _ideal(run)
     return run, sim, t_step
 
 
 @pytest.fixture(scope="module")
 def fine(tmp_path_factory):
-    run = _run(tmp_path_factory, {"rig.encoder_counts_pendulum": FINE_COUNTS})
+    run = _run(tmp_path_factory, {"rig.encoder_counts_pendulum": FINE_COUNTS}, FULL)
     sim, t_step = _ideal(run, FINE_COUNTS)
     return run, sim, t_step
 
@@ -93,7 +113,7 @@ def test_pendulum_held_up(shipped):
     max_theta = float(np.max(np.abs(tr[:, 2])))
     print(f"max |theta| = {max_theta:.4f} rad over {tr[-1, 0]:.1f} s ({tr.shape[0]} samples)")
     assert max_theta < 0.05
-    assert tr[-1, 0] == pytest.approx(DURATION)
+    assert tr[-1, 0] == pytest.approx(run.length.duration)
 
 
 def test_estimation_error_after_1s(shipped):
@@ -118,7 +138,8 @@ def test_x_matches_ideal_simulation(shipped):
           f"plant lockstep timeouts, resends: {timeouts}")
     # Published by another process when it saw the t = 3 s sample; lockstep does not
     # wait for it, so it lands a few samples later when that process lags (load).
-    assert STEP_AT - 1e-9 <= t_step < STEP_AT + 0.5
+    at = run.length.step_at
+    assert at - 1e-9 <= t_step < at + 0.5
     # docs/interfaces.md: the lockstep graph IS simulate() (float64 carried bit-exactly), unless the
     # plant advanced without a command (lockstep_timeout_s, counted): none may have happened.
     assert timeouts and all(t == "0" for t, _ in timeouts), timeouts
@@ -140,6 +161,7 @@ def test_step_ends_within_2pct_shipped_encoder(shipped):
         assert ideal >= 0.02 * STEP, (err, ideal)
 
 
+@pytest.mark.soak
 def test_step_ends_within_2pct_fine_encoder(fine):
     run, sim, t_step = fine
     tr = _true(run)

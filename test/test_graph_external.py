@@ -15,6 +15,11 @@ ideal simulation's wander": a real-time loop's limit cycle has its own phase and
 width; 19.9 mm was seen against the ideal loop's 17.4 mm, docs/design.md.  No xfail.)
 (The `ros2` CLI half of this check cannot run here: ros2cli is not installable
 from the package registry in this environment.)
+
+Soak tier (issue 24): a 30 s real-time run that checks no robustness property.  `make test` runs the same
+external_check against the launcher's graph in lockstep (test_graph_control.py: the messages, max |theta|, the
+estimate's RMS error, x(t) equal to the ideal simulation), and the real-time loop holding the pendulum in
+test_graph_launch.py and test_nodes_realtime.py; a settled step's final x in real time is checked here only.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ from test_graph_common import CHECK, STEP, STEP_AT
 
 from cartpole_ros.core.simulate import simulate, step_reference
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.soak]
 
 DURATION = 30.0
 SETTLED_AFTER = 10.0  # s after the step (the step settles in ~7 s)

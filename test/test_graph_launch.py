@@ -2,6 +2,10 @@
 runs it (prefixed output, Ctrl-C = SIGINT forwarded, exit 0), a node that dies
 (the launcher stops the rest and exits non-zero, nothing left running), and the
 demo's `--summary` (what `make demo` prints).
+
+Two tiers (issue 24): `make test` runs the demo's summary and the nodes split over two launches; the soak tier
+re-runs with the real graph in real time what test_launch.py checks against stand-in processes in `make test`
+(every line prefixed, SIGINT forwarded, exit 0; a dead node stops the rest, exit 1).
 """
 
 from __future__ import annotations
@@ -88,6 +92,7 @@ def _end(proc):
         proc.wait()
 
 
+@pytest.mark.soak
 def test_cli_prefixes_and_sigint_exit_0():
     env = ros_env(unique_domain_id())
     proc = _start_cli([], env)
@@ -122,6 +127,7 @@ def test_cli_prefixes_and_sigint_exit_0():
     assert pids_gone(pids.values()) == []
 
 
+@pytest.mark.soak
 def test_dead_node_stops_the_rest_exit_nonzero():
     env = ros_env(unique_domain_id())
     buf = io.StringIO()
@@ -148,9 +154,10 @@ def test_dead_node_stops_the_rest_exit_nonzero():
 
 
 def test_demo_summary(tmp_path):
-    """What `make demo` runs (shorter): the graph, a 0.5 m step at 3 s, a summary, exit 0."""
+    """What `make demo` runs (shorter): the graph, a 0.5 m step at 3 s, a summary, exit 0.  5 s (issue 24: the
+    run the figures need): the step published and 2 s of the loop after it, 2500 samples and commands."""
     env = ros_env(unique_domain_id())
-    proc = subprocess.run(CLI + ["--duration", "8", "--reference-step", "0.5@3", "--summary", "--json"], env=env,
+    proc = subprocess.run(CLI + ["--duration", "5", "--reference-step", "0.5@3", "--summary", "--json"], env=env,
                           cwd=REPO, capture_output=True, text=True, timeout=90)
     lines = proc.stdout.splitlines()
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]

@@ -1,7 +1,13 @@
 """End to end: `cartpole launch --plant serial:PTY` against `cartpole device-emulator` (each its own process),
 observer and controller unchanged, recorded and analysed like any run.  Judged by the pendulum (the launcher's
 measurement and, independently, the emulator's true state from its --state-file), the step against the
-simulation computed here with the same encoders, and the driver's reports on /diagnostics (from the bag)."""
+simulation computed here with the same encoders, and the driver's reports on /diagnostics (from the bag).
+
+Two tiers (issue 24): `make test` keeps one short real-time run of the serial-link faults (a firmware stall and
+corrupted bytes, 6 s); the soak tier runs the same check at its full 12 s, the clean run that tracks the step
+(a real-time run that checks no robustness property: its 5 s tail band needs the 12 s) and the dropped-line
+recovery (24 s: the fall, the reconnection, the operator's reset and 4 s held after it).  The driver's fault
+rules (stall, dropped line, corruption) are also checked without ROS in test_hardware_serial.py."""
 
 from __future__ import annotations
 
@@ -14,6 +20,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 from rosbags.highlevel import AnyReader
 from rosgraph import BIN, PYTHON, processes, ros_env, shipped_design, start, unique_domain_id, wait_until
 
@@ -104,6 +111,7 @@ def true_theta(log, until_s, t_from=-math.inf):
     return [abs(state[1]) for _t, state in true_rows(log, until_s, t_from)]
 
 
+@pytest.mark.soak
 def test_serial_rig_holds_the_pendulum_and_tracks_the_step(tmp_path):
     summary, bag, log, _ = run(tmp_path)
     assert summary["exit_status"] == 0
@@ -133,10 +141,15 @@ def test_serial_rig_holds_the_pendulum_and_tracks_the_step(tmp_path):
     assert diag and all(d[2]["rig_backend"].startswith("serial:") for d in diag)
 
 
-def test_device_faults_are_reported_and_recovered(tmp_path):
+@pytest.mark.parametrize("duration, stall_at", [
+    (6.0, 2.5),  # the stall once the loop runs, 3.5 s after it for the recovery and the 1 Hz reports
+    pytest.param(12.0, 5.0, marks=pytest.mark.soak),
+])
+def test_device_faults_are_reported_and_recovered(tmp_path, duration, stall_at):
     """A 200 ms firmware stall and 1 % corrupted bytes: ridden through (pendulum held, true state), ERROR (or
     the WARN that follows it) on /diagnostics, the link fault counted, the driver back to a working link."""
-    summary, bag, log, _ = run(tmp_path, "--corrupt", "0.01", "--fault", "stall@5:200")
+    summary, bag, log, _ = run(tmp_path, "--corrupt", "0.01", "--fault", f"stall@{stall_at:g}:200",
+                               duration=duration)
     theta = true_theta(log, summary["duration_s"])
     assert len(theta) > 100 and max(theta) < 0.05, max(theta)
     diag = plant_diagnostics(bag)
@@ -152,6 +165,7 @@ def test_device_faults_are_reported_and_recovered(tmp_path):
     assert log.last()["line"]["stalls"] == 1 and log.last()["line"]["corrupted_bytes"] > 100
 
 
+@pytest.mark.soak
 def test_dropped_line_recovery(tmp_path):
     """The line dropped for 1 s: no feedback for a second, the pendulum falls (physics: docs/hardware.md).
     What "recovers" means: the driver reports the loss (ERROR on /diagnostics), reconnects by itself when the
