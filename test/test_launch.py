@@ -231,9 +231,15 @@ def test_discovery_range_default_and_user_value_and_cpu_affinity(standin):
     assert launcher.run() == 0
     all_cpus = sorted(os.sched_getaffinity(0))
     assert f"[plant_node] env OFF cpus {all_cpus}" in out.getvalue()
-    launcher, out = _launcher(standin, {"plant": "ok"}, duration=1.0)  # default: one CPU, the lowest allowed
-    assert launcher.run() == 0
-    assert f"cpus [{all_cpus[0]}]" in out.getvalue()
+    def default_run():  # default: one CPU, the lowest allowed (unless another graph's nodes are on it)
+        launcher, out = _launcher(standin, {"plant": "ok"}, duration=1.0)
+        assert launcher.run() == 0
+        return out.getvalue()
+
+    text, (cpu,), others = _auto_and_what_it_should_be(all_cpus, {}, set(), default_run)
+    assert f"cpus [{cpu}]" in text, f"others pinned: {others}"
+    if not others:
+        assert f"cpus [{all_cpus[0]}]" in text
 
 
 def _marked_pinned_processes(exclude: set[int]) -> dict[int, list[str]]:
@@ -256,14 +262,15 @@ def _marked_pinned_processes(exclude: set[int]) -> dict[int, list[str]]:
     return found
 
 
-def _auto_and_what_it_should_be(allowed: list[int], ours: dict[int, int], our_pids: set[int]):
-    """parse_cpu_affinity("auto") and, by the documented rule (the fewest other graphs' nodes, the
-    lowest on a tie), the CPU it should give with our own marked processes ``ours`` ({CPU: count})
-    and whatever else /proc shows; repeated while that /proc reading changes across the call (a
-    leftover process ending meanwhile)."""
+def _auto_and_what_it_should_be(allowed: list[int], ours: dict[int, int], our_pids: set[int],
+                                auto=lambda: parse_cpu_affinity("auto")):
+    """``auto()`` (default parse_cpu_affinity("auto")) and, by the documented rule (the fewest other
+    graphs' nodes, the lowest on a tie), the CPU it should give with our own marked processes ``ours``
+    ({CPU: count}) and whatever else /proc shows; repeated while that /proc reading changes across the
+    call (a leftover process ending meanwhile, another developer's graph starting)."""
     for _ in range(50):
         before = _marked_pinned_processes(our_pids)
-        got = parse_cpu_affinity("auto")
+        got = auto()
         if _marked_pinned_processes(our_pids) == before:
             count = {cpu: len(before.get(cpu, ())) + ours.get(cpu, 0) for cpu in allowed}
             return got, {min(allowed, key=lambda cpu: (count[cpu], cpu))}, before
@@ -317,12 +324,17 @@ def test_auto_cpu_above_500_hz_gives_the_graph_every_allowed_cpu(tmp_path):
 
     allowed = set(os.sched_getaffinity(0))
     both = allowed if len(allowed) > 1 else {min(allowed)}
-    assert parse_cpu_affinity("auto", 500.0) == {min(allowed)}
-    assert parse_cpu_affinity("auto") == {min(allowed)}
+    # up to 500 Hz: one CPU, the lowest allowed unless another graph's nodes are pinned to it (then the
+    # documented rule's; test_auto_cpu_avoids_the_cpu_of_another_graphs_nodes)
+    for auto in (lambda: parse_cpu_affinity("auto", 500.0), lambda: parse_cpu_affinity("auto"),
+                 lambda: Launcher(params=default_params_path(), duration=1.0).options.cpus):
+        got, expected, others = _auto_and_what_it_should_be(sorted(allowed), {}, set(), auto)
+        assert got == expected, f"others pinned: {others}"
+        if not others:
+            assert got == {min(allowed)}
     assert parse_cpu_affinity("auto", 1000.0) == both
     assert parse_cpu_affinity("0", 1000.0) == {0}  # a list given is a list kept
     doc = yaml.safe_load(default_params_path().read_text())
-    assert Launcher(params=default_params_path(), duration=1.0).options.cpus == {min(allowed)}
     doc["plant_node"]["ros__parameters"]["sensor_rate_hz"] = 1000.0
     fast = tmp_path / "fast.yaml"
     fast.write_text(yaml.safe_dump(doc))
@@ -357,7 +369,10 @@ def test_parsers():
             parse_reference_step(bad)
     assert parse_cpu_affinity(None) is None and parse_cpu_affinity("none") is None
     assert parse_cpu_affinity("0") == {0}
-    assert parse_cpu_affinity("auto") == {min(os.sched_getaffinity(0))}
+    got, expected, others = _auto_and_what_it_should_be(sorted(os.sched_getaffinity(0)), {}, set())
+    assert got == expected, f"others pinned: {others}"  # another graph's nodes beside the suite: the rule's CPU
+    if not others:
+        assert got == {min(os.sched_getaffinity(0))}
     with pytest.raises(CartpoleError):
         parse_cpu_affinity("999")
     with pytest.raises(CartpoleError):
