@@ -5,6 +5,14 @@
 Waits until its publisher is matched to MIN_SUBSCRIBERS subscribers (default 1; discovery), publishes CASE at RATE_HZ for DURATION_S
 (or once when DURATION_S is 0), prints ``sent N`` and exits.  Stamps are taken from the wall
 clock at each send (+ the case's offset).  Cases: see CASES.
+
+    python test/inject.py --serve [NAMESPACE]
+
+The same publisher process kept for many cases (one process start and one discovery, not one a
+case): it makes a publisher on every case's topic, prints ``ready``, then for each line
+``CASE RATE_HZ DURATION_S MIN_SUBSCRIBERS`` read from stdin does what one run above does (the
+match wait, the sends, the acknowledgements) and prints ``sent N`` (or the line saying why not),
+until stdin closes.
 """
 
 from __future__ import annotations
@@ -34,26 +42,25 @@ CASES = {
 }
 
 
-def main() -> int:
-    case, rate, duration = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
-    namespace = sys.argv[4] if len(sys.argv) > 4 else "/"
-    min_subs = int(sys.argv[5]) if len(sys.argv) > 5 else 1
-    topic, kind, offset, values = CASES[case]
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    import rclpy
+def _publisher(node, topic: str, namespace: str):
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
-    rclpy.init(args=[])
-    node = rclpy.create_node(f"inject_{case}")
-    msg_type = Float64 if kind == "ref" else JointState
-    pub = node.create_publisher(msg_type, topics.in_namespace(topic, namespace), topics.qos_profile())
+    msg_type = Float64 if topic == topics.REFERENCE else JointState
+    return node.create_publisher(msg_type, topics.in_namespace(topic, namespace), topics.qos_profile())
+
+
+def _run_case(pub, case: str, rate: float, duration: float, min_subs: int) -> tuple[int, str]:
+    """Publish ``case`` on ``pub`` as one run of this script does; (exit status, the line to print)."""
+    from rclpy.duration import Duration
+    from std_msgs.msg import Float64
+
+    _topic, kind, offset, values = CASES[case]
     deadline = time.monotonic() + 20
     while pub.get_subscription_count() < min_subs and time.monotonic() < deadline:
         time.sleep(0.05)
     if pub.get_subscription_count() < min_subs:
-        print("no subscriber matched", flush=True)
-        return 1
+        return 1, "no subscriber matched"
     sent = 0
     t0 = time.monotonic()
     n = 1 if duration == 0 else int(rate * duration)
@@ -73,17 +80,48 @@ def main() -> int:
             m = Float64(data=values[i % len(values)])
         pub.publish(m)
         sent += 1
-    # reliable delivery of the last ones before the publisher goes away: every matched subscriber has
-    # acknowledged every message (rmw's own wait), within a deadline
-    from rclpy.duration import Duration
-
+    # reliable delivery of the last ones before the publisher goes away (or the next case comes):
+    # every matched subscriber has acknowledged every message (rmw's own wait), within a deadline
     if not pub.wait_for_all_acked(Duration(seconds=10)):
-        print(f"sent {sent}, not all acknowledged within 10 s", flush=True)
-        return 1
-    print(f"sent {sent}", flush=True)
+        return 1, f"sent {sent}, not all acknowledged within 10 s"
+    return 0, f"sent {sent}"
+
+
+def main() -> int:
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    # The nodes' own transport set-up (the same reach as LOCALHOST): their profile's reliable writers
+    # announce what they sent every 100 ms, so the wait for every reader's acknowledgement after a case
+    # takes ~0.1 s instead of up to Fast DDS' default heartbeat period (3 s: 1-3 s a case measured).
+    from cartpole_ros.ros import dds_transport
+
+    dds_transport.apply(os.environ)
+    serve = sys.argv[1] == "--serve"
+    if serve:
+        namespace = sys.argv[2] if len(sys.argv) > 2 else "/"
+    else:
+        case, rate, duration = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
+        namespace = sys.argv[4] if len(sys.argv) > 4 else "/"
+        min_subs = int(sys.argv[5]) if len(sys.argv) > 5 else 1
+    import rclpy
+
+    rclpy.init(args=[])
+    node = rclpy.create_node("inject_serve" if serve else f"inject_{case}")
+    if not serve:
+        status, line = _run_case(_publisher(node, CASES[case][0], namespace), case, rate, duration, min_subs)
+        print(line, flush=True)
+    else:
+        pubs = {t: _publisher(node, t, namespace) for t in {c[0] for c in CASES.values()}}
+        print("ready", flush=True)
+        status = 0
+        for request in sys.stdin:
+            if not request.strip():
+                continue
+            case, rate_s, duration_s, subs_s = request.split()
+            status, line = _run_case(pubs[CASES[case][0]], case, float(rate_s), float(duration_s), int(subs_s))
+            print(line, flush=True)
     node.destroy_node()
     rclpy.try_shutdown()
-    return 0
+    return status
 
 
 if __name__ == "__main__":

@@ -10,19 +10,31 @@ does).  Figures printed here are copied into docs/reliability.md.
 Thresholds that depend on the machine's load (how many genuine commands the loop answers
 while a test runs) are loose on purpose and say so: this suite runs on a shared 2-core
 machine; what is judged is lockout (none) and the pendulum (up), not speed.
+
+Tiers (issue 24): the tests that only observe or poke a running rig share one graph (``rig``,
+module scope, set up by the two classes at the end of this file, after every test that starts a
+graph of its own): the message cases, the recovery, the parameter dump, the parameter checks and,
+last, the missing input (it kills the rig's plant).  ``make test`` sends each message case for
+SHORT_S and recovers with one of the four reset timings; ``make soak`` sends each for SOAK_S (the
+issue's 1000 messages), recovers with all four, and runs the two rigs in namespaces.  Each
+real-time test says what load beside it it passed with.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import queue
+import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
 import yaml
 
-from rosgraph import HELD_UP_RAD as UP_RAD, REPO, unique_domain_id, wait_until
+from rosgraph import HELD_UP_RAD as UP_RAD, REPO, start, stop, unique_domain_id, wait_until
 from test_nodes_support import PARAMS, graph, probe
 
 from cartpole_ros.ros import topics
@@ -30,17 +42,59 @@ from cartpole_ros.ros import topics
 PYTHON = sys.executable
 INJECT = str(REPO / "test" / "inject.py")
 RATE_HZ = 200.0
-DURATION_S = 5.0
+# How long each message case sends at RATE_HZ: make test 1 s (200 messages: a lockout of the genuine
+# stream for that second applies ~0 commands, far below the > 100/s asked), the soak 5 s (1000).
+SHORT_S = 1.0
+SOAK_S = 5.0
+DURATIONS = [pytest.param(SHORT_S, id="1s"), pytest.param(SOAK_S, id="5s", marks=pytest.mark.soak)]
 S = 1_000_000_000
 
 
-def _inject(g, case: str, rate: float = RATE_HZ, duration: float = DURATION_S, namespace: str = "/") -> int:
+def _subscribers(case: str) -> int:
     # Subscribers to be matched first: voltage_cmd has the plant, the observer and the probe.
-    subs = 3 if case.startswith("voltage_cmd") else 1
-    out = subprocess.run([PYTHON, INJECT, case, str(rate), str(duration), namespace, str(subs)], env=g.env, cwd=REPO,
-                         capture_output=True, text=True, timeout=duration + 60)
-    assert out.returncode == 0, out.stdout + out.stderr
-    return int(out.stdout.split("sent ")[-1].split()[0])
+    return 3 if case.startswith("voltage_cmd") else 1
+
+
+class Injector:
+    """One hostile publisher process kept for every case of a class (``inject.py --serve``): the
+    process start and its discovery once, not once a case (the cases took ~12 s each, 5 of them
+    sending)."""
+
+    def __init__(self, env: dict):
+        self.proc = start([PYTHON, INJECT, "--serve"], env, stdin=subprocess.PIPE)
+        self.lines: queue.Queue = queue.Queue()
+        self.said: list[str] = []
+        self.ran: dict[str, float] = {}  # case -> how long it was sent
+        threading.Thread(target=self._read, daemon=True).start()
+        assert self._next(60) == "ready", "\n".join(self.said)
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.said.append(line.rstrip("\n"))
+            self.lines.put(line.rstrip("\n"))
+
+    def _next(self, timeout: float) -> str:
+        try:
+            return self.lines.get(timeout=timeout)
+        except queue.Empty:
+            raise AssertionError(f"inject.py said nothing for {timeout:g} s: {self.said[-5:]}") from None
+
+    def __call__(self, case: str, rate: float = RATE_HZ, duration: float = SHORT_S) -> int:
+        """One case (what one ``inject.py CASE RATE_HZ DURATION_S`` run does): the number of messages sent."""
+        self.ran[case] = duration
+        self.proc.stdin.write(f"{case} {rate} {duration} {_subscribers(case)}\n")
+        self.proc.stdin.flush()
+        line = self._next(duration + 60)
+        assert line.startswith("sent ") and "not all" not in line, "\n".join(self.said[-5:])
+        return int(line.split()[1])
+
+    def close(self) -> None:
+        try:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=15)
+        except (OSError, subprocess.TimeoutExpired):
+            pass
+        stop(self.proc)
 
 
 def _theta(p, topic, t_from: int, t_to: int | None = None):
@@ -105,125 +159,13 @@ def _ensure_up(g, p):
     if p.diag("controller_node").get("fault"):
         _call(g)
         t = time.time_ns()
-        wait_until(lambda: any(s > t for s, _ in list(p.records[topics.VOLTAGE_CMD])), 20, what="recovered")
+        wait_until(lambda: _commands_after(p, t), 20, what="recovered")
         # balancing again: the pendulum up in the probe's newest states and the controller's diagnostics
         # (published after the loop was back) without a fault
         wait_until(lambda: (p.records[topics.TRUE_STATE] and p.records[topics.TRUE_STATE][-1][0] > t
                             and abs(p.records[topics.TRUE_STATE][-1][1][1]) < UP_RAD
                             and p.diag_after("controller_node", t).get("fault") == ""), 20, what="balancing again")
 
-
-@pytest.fixture(scope="class")
-def rig(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("reliability")
-    with graph(tmp) as g, probe(g.domain, record=(topics.TRUE_STATE, topics.VOLTAGE_CMD), depth=PROBE_DEPTH) as p:
-        _start_rig(g)
-        wait_until(lambda: p.matched(topics.TRUE_STATE, topics.VOLTAGE_CMD), 30, what="probe matched")
-        wait_until(lambda: len(p.records[topics.VOLTAGE_CMD]) > 500, 30, what="the loop closed (500 commands)")
-        yield g, p
-
-
-class TestMessagesIntoARunningGraph:
-    """All message cases against one running graph (``rig``).  Class scope: the graph stops when the
-    last case is done (module scope kept it -- 3 real-time nodes and a probe recording 1000 messages/s
-    in this process -- running beside every later test of this file; on the 2-core CI machine
-    the two-rig test then timed out waiting for its own probe, which shares this process)."""
-
-    @pytest.mark.parametrize("case", list(CASES))
-    def test_message_case_refused_counted_pendulum_up(self, rig, case):
-        g, p = rig
-        _ensure_up(g, p)
-        before = {n: _fresh_diag(p, n, time.time_ns()) for n in ("observer_node", "controller_node", "plant_node")}
-        t0 = time.time_ns()
-        sent = _inject(g, case)
-        t1 = time.time_ns()
-        after = {n: _fresh_diag(p, n, t1 + S // 2) for n in ("observer_node", "controller_node", "plant_node")}
-        theta_stamps = [s for s, _ in list(p.records[topics.TRUE_STATE]) if t0 <= s <= t1]
-        theta = _theta(p, topics.TRUE_STATE, t0, t1)
-        commands = [s for s, _ in list(p.records[topics.VOLTAGE_CMD]) if t0 <= s <= t1]
-        span_s = (t1 - t0) / S
-        node, topic = CASES[case]
-        kinds = {k: n - _refusals(before[node], topic).get(k, 0) for k, n in _refusals(after[node], topic).items()}
-        refused = sum(kinds.values())
-        applied = _count(after["plant_node"], "commands_applied") - _count(before["plant_node"], "commands_applied")
-        unanswered = (_count(after["plant_node"], "unanswered_samples")
-                      - _count(before["plant_node"], "unanswered_samples"))
-        held = after["observer_node"].get("held_voltage_v")
-        print(f"\n{case}: sent {sent} at {RATE_HZ:g} Hz; refused {refused} by {node} "
-              f"({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()) if n)}); plant applied {applied} genuine "
-              f"commands in {span_s:.1f} s ({applied / span_s:.0f}/s; {unanswered} of its samples meanwhile "
-              f"unanswered); the probe saw {len(commands)} commands, "
-              f"{len(theta)} states; max |theta| {max(abs(t) for t in theta):.4f} rad; controller faults "
-              f"{after['controller_node']['faults']}; observer held_voltage_v {held}")
-        assert sent == int(RATE_HZ * DURATION_S)
-        # Every message delivered is refused and counted, and nothing else is: the refusals of the topic
-        # are at most the messages sent (a genuine one refused -- a foreign one taken as the last
-        # accepted, say -- would add to them).  Not every one sent is delivered: the node's
-        # subscription keeps the last 10 messages of the topic (shared with the 500 Hz genuine stream),
-        # and on a loaded machine a node that falls behind loses the oldest -- measured 89-100 %
-        # delivered here; 80 % asked for.
-        assert 0.8 * sent <= refused <= sent, (kinds, sent)
-        assert _covered(theta_stamps, t0, t1) and max(abs(t) for t in theta) < UP_RAD
-        # Genuine stream never locked out: commands seen from outside in every second of the
-        # window, and the plant applied them (500/s nominal; >= 100/s asked for because the shared
-        # test machine may be loaded -- a lockout applies ~0, and the pendulum would fall).
-        assert _covered(commands, t0, t1), "a second of the window without a genuine command"
-        assert applied / span_s > 100
-        # ... and by the plant's own counts over the same two snapshots: its samples were answered by an
-        # applied command, but for those the loaded machine left unanswered (a lockout: most unanswered);
-        # 90 % as the robustness test's foreign commands ask (docs/reliability.md).
-        assert applied >= 0.9 * (applied + unanswered), (applied, unanswered)
-        assert after["controller_node"]["faults"] == before["controller_node"]["faults"]
-        assert after["controller_node"]["fault"] == ""
-        if case.startswith("voltage_cmd"):
-            assert abs(float(held)) < 12.0  # never adopted the foreign 12 V
-        if case.startswith("reference"):
-            assert float(after["controller_node"]["reference_m"]) == 0.0
-
-
-    @pytest.mark.parametrize("case", ["joint_states_future2000", "state_estimate_future2000", "voltage_cmd_future2000"])
-    def test_single_far_future_stamp_loop_carries_on(self, rig, case):
-        g, p = rig
-        node, key = {"joint_states": ("observer_node", "refused joint_states future"),
-                     "state_estimate": ("controller_node", "refused state_estimate future"),
-                     "voltage_cmd": ("observer_node", "refused voltage_cmd future")}[case.rsplit("_", 1)[0]]
-        _ensure_up(g, p)
-        before = _fresh_diag(p, node, time.time_ns())
-        plant_before = _count(p.diag("plant_node"), "commands_applied")
-        t0 = time.time_ns()
-        assert _inject(g, case, duration=0) == 1
-        time.sleep(2.0)
-        t1 = time.time_ns()
-        after = _fresh_diag(p, node, t1)
-        plant_after = _fresh_diag(p, "plant_node", t1)
-        applied = _count(plant_after, "commands_applied") - plant_before
-        theta_stamps = [s for s, _ in list(p.records[topics.TRUE_STATE]) if t0 <= s <= t1]
-        theta = _theta(p, topics.TRUE_STATE, t0, t1)
-        commands = [s for s, _ in list(p.records[topics.VOLTAGE_CMD]) if t0 <= s <= t1]
-        obs = p.diag("observer_node")
-        print(f"\n{case}: refused {_count(after, key) - _count(before, key)}; plant applied {applied} genuine "
-              f"commands in the next {(t1 - t0) / S:.1f} s (the probe saw {len(commands)}); max |theta| "
-              f"{max(abs(t) for t in theta):.4f} rad; observer estimate theta {obs['estimate_theta_rad']}, "
-              f"skipped {obs['skipped_samples']}")
-        assert _count(after, key) - _count(before, key) == 1
-        assert math.isfinite(float(obs["estimate_theta_rad"]))
-        assert _covered(theta_stamps, t0, t1) and max(abs(t) for t in theta) < UP_RAD
-        assert _covered(commands, t0, t1) and applied / ((t1 - t0) / S) > 100
-        assert p.diag("controller_node")["fault"] == ""
-
-    def test_refusals_logged_throttled_not_per_message(self, rig):
-        g, _ = rig
-        # After the cases above (>= 1000 refused references), the controller's log has at most one
-        # refusal line per kind per second, and no line per accepted or refused reference.
-        log = g.log("controller_node")
-        lines = [line for line in log.splitlines() if "refused" in line and "reference" in line]
-        print(f"\ncontroller log: {len(lines)} reference refusal lines for 2000 refused references")
-        assert 0 < len(lines) <= 2 * (DURATION_S + 3)
-        assert any("beyond the rail" in line for line in lines)
-
-
-
-# --------------------------------------------------------------------------- recovery
 
 def _fall(p, t_after: int):
     """Kick the pendulum over; wait until the controller latched and the pendulum is down."""
@@ -241,12 +183,19 @@ def _call(g, *args) -> str:
     return out.stdout
 
 
+def _commands_after(p, t_ns: int) -> list[int]:
+    """The stamps of the commands the probe saw stamped after ``t_ns`` and not in the future: a stamp
+    ahead of the clock is no genuine command's (a command carries its sample's stamp) but a foreign
+    one the message cases sent (voltage_cmd_future*: the probe records /cartpole/voltage_cmd)."""
+    now = time.time_ns()
+    return [s for s, _ in list(p.records[topics.VOLTAGE_CMD]) if t_ns < s <= now]
+
+
 def _back_up_within(p, t_last_call: int, window_s: float = 2.0, hold_s: float = 3.0) -> float:
     """Seconds from the last reset call to the first command of the new loop; asserts it then
     holds the pendulum up for hold_s."""
-    wait_until(lambda: any(s > t_last_call for s, _ in list(p.records[topics.VOLTAGE_CMD])), window_s + 5,
-               what="a command after the reset")
-    first = min(s for s, _ in list(p.records[topics.VOLTAGE_CMD]) if s > t_last_call)
+    wait_until(lambda: _commands_after(p, t_last_call), window_s + 5, what="a command after the reset")
+    first = min(_commands_after(p, t_last_call))
     wait_until(lambda: p.records[topics.TRUE_STATE][-1][0] > first + hold_s * S, hold_s + 10,
                what="the loop holding after the reset")
     theta = _theta(p, topics.TRUE_STATE, first, first + int(hold_s * S))
@@ -256,49 +205,7 @@ def _back_up_within(p, t_last_call: int, window_s: float = 2.0, hold_s: float = 
     return (first - t_last_call) / S
 
 
-def test_recovery_from_fallen_pendulum_any_timing(tmp_path):
-    with graph(tmp_path) as g, probe(g.domain, record=(topics.TRUE_STATE, topics.VOLTAGE_CMD), depth=PROBE_DEPTH) as p:
-        _start_rig(g, None, "-p", "kick_pendulum_rad_s:=6.0")
-        wait_until(lambda: p.matched(topics.TRUE_STATE, topics.VOLTAGE_CMD), 30, what="probe matched")
-        wait_until(lambda: len(p.records[topics.VOLTAGE_CMD]) > 500, 30, what="the loop closed")
-        figures = {}
-        starts = {}
-        # 1. `cartpole reset` (the three calls back to back).
-        _fall(p, time.time_ns())
-        t_start = time.time_ns()
-        print("\n" + _call(g).strip())
-        t_last = time.time_ns()
-        starts["cartpole reset"] = (t_last - t_start) / S
-        figures["cartpole reset"] = _back_up_within(p, t_last)
-        assert p.diag("controller_node")["fault"] == ""
-        # 2. The same with exactly 1 s between the calls (one process: `cartpole reset --pause 1`).
-        _fall(p, time.time_ns())
-        t_start = time.time_ns()
-        _call(g, "--pause", "1")
-        t_last = time.time_ns()
-        starts["cartpole reset --pause 1"] = (t_last - t_start) / S
-        figures["cartpole reset --pause 1"] = _back_up_within(p, t_last)
-        # 3. The three services as separate processes, >= 1 s apart (as `ros2 service call` would: each
-        # a new process joining the graph), in the orders where the plant's reset is not first.
-        for label, order in (("controller, observer, plant 1 s apart", ("controller_node", "observer_node",
-                                                                         "plant_node")),
-                             # the observer's reset comes after the loop is up again
-                             ("controller, plant, observer 1 s apart", ("controller_node", "plant_node",
-                                                                         "observer_node"))):
-            _fall(p, time.time_ns())
-            for i, node in enumerate(order):
-                if i:
-                    time.sleep(1.0)
-                t_start = time.time_ns()
-                _call(g, "--node", node)
-                t_last = time.time_ns()
-            figures[label] = _back_up_within(p, t_last)
-            starts[label] = (t_last - t_start) / S
-        for label, dt in figures.items():
-            print(f"recovery ({label}): first command seen {dt * 1e3:.0f} ms after the last call returned (the "
-                  f"last call's process took {starts[label]:.2f} s), then held 3 s")
-        assert all(dt < 2.0 for dt in figures.values()), figures
-
+# --------------------------------------------------------------------------- graphs of their own
 
 def test_reset_cli_errors_name_the_service(tmp_path):
     with graph(tmp_path) as g:
@@ -308,26 +215,6 @@ def test_reset_cli_errors_name_the_service(tmp_path):
     assert out.stderr.strip().splitlines() == [
         "cartpole reset: error: service /nosuch/plant_node/reset not available after 1 s (is the node running, "
         "on this ROS_DOMAIN_ID and namespace?)"]
-
-
-# --------------------------------------------------------------------------- missing input, one graph per rig
-
-def test_missing_input_is_an_error_on_diagnostics(tmp_path):
-    with graph(tmp_path) as g, probe(g.domain, record=(topics.VOLTAGE_CMD,)) as p:
-        _start_rig(g)
-        wait_until(lambda: len(p.records[topics.VOLTAGE_CMD]) > 200, 30, what="the loop closed")
-        import os
-        import signal
-
-        os.killpg(g.procs["plant_node"].pid, signal.SIGKILL)
-        killed = time.time_ns()
-        wait_until(lambda: "no measurements" in p.diag_messages.get("observer_node", ""), 10,
-                   what="observer: no measurements")
-        wait_until(lambda: p.diag_messages.get("controller_node", "").startswith("fault latched: no fresh estimate")
-                   or "no fresh estimates" in p.diag_messages.get("controller_node", ""), 10,
-                   what="controller: no estimates")
-        print(f"\nplant killed: observer '{p.diag_messages['observer_node']}', controller "
-              f"'{p.diag_messages['controller_node']}' ({(time.time_ns() - killed) / S:.1f} s after the kill)")
 
 
 def test_second_publisher_is_an_error_naming_both(tmp_path):
@@ -377,7 +264,12 @@ def test_graph_check_finds_a_running_rig(tmp_path):
 
 # --------------------------------------------------------------------------- namespaces
 
+@pytest.mark.soak
 def test_two_rigs_in_namespaces_on_one_domain_both_hold(tmp_path):
+    """Soak: six real-time nodes on the 2-core machine for 5 s.  The property (a rig in a namespace
+    beside another, both held) keeps its make-test run in test_supervision.py
+    (test_second_graph_refused_and_a_namespace_beside_it: `--namespace rig2` beside a running graph);
+    the nodes' own namespacing (topics, diagnostics names, services) is what this adds."""
     t1, t2 = topics.in_namespace(topics.TRUE_STATE, "rig1"), topics.in_namespace(topics.TRUE_STATE, "rig2")
     assert t1 == "/rig1/cartpole/true_state"
     # Only the true states are recorded (the probe's load halved); the loops closed is read from the
@@ -412,6 +304,21 @@ def test_two_rigs_in_namespaces_on_one_domain_both_hold(tmp_path):
         assert p.trigger("/rig2/observer_node/reset").success
 
 
+# --------------------------------------------------------------------------- the CLI's domain check
+
+@pytest.mark.parametrize("domain", ["999", "abc"])
+def test_reset_cli_bad_domain_one_line_exit_2(domain):
+    from rosgraph import ros_env
+
+    env = ros_env(unique_domain_id())
+    env["ROS_DOMAIN_ID"] = domain
+    out = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "reset", "--timeout", "1"], env=env, cwd=REPO,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert out.stderr.strip().splitlines() == [
+        f"cartpole reset: error: ROS_DOMAIN_ID '{domain}' must be an integer in [0, 232]"]
+
+
 # --------------------------------------------------------------------------- parameters
 
 def _dump(p, node: str) -> dict:
@@ -438,11 +345,200 @@ def _dump(p, node: str) -> dict:
     return {node: {"ros__parameters": nested}}, flat
 
 
-def test_param_dump_round_trips_through_a_params_file(tmp_path):
-    nodes = ("plant_node", "observer_node", "controller_node")
-    with graph(tmp_path) as g, probe(g.domain) as p:
-        for n in nodes:
-            g.start(n)
+# --------------------------------------------------------------------------- recovery
+
+# The reset timings: (label, how the calls are made).  make test recovers with one of them (the CLI's
+# three calls back to back, as a user would; ~15 s on the loaded machine), the soak with the other three
+# (the separate-process orders make three CLI processes: ~30 s).
+RECOVERIES = [
+    pytest.param("cartpole reset", id="reset"),
+    # The same with exactly 1 s between the calls (one process: `cartpole reset --pause 1`).
+    pytest.param("cartpole reset --pause 1", id="pause1", marks=pytest.mark.soak),
+    # The three services as separate processes, >= 1 s apart (as `ros2 service call` would: each
+    # a new process joining the graph), in the orders where the plant's reset is not first.
+    pytest.param("controller, observer, plant 1 s apart", id="cop", marks=pytest.mark.soak),
+    # the observer's reset comes after the loop is up again
+    pytest.param("controller, plant, observer 1 s apart", id="cpo", marks=pytest.mark.soak),
+]
+ORDERS = {"controller, observer, plant 1 s apart": ("controller_node", "observer_node", "plant_node"),
+          "controller, plant, observer 1 s apart": ("controller_node", "plant_node", "observer_node")}
+
+
+def _recover(g, label: str) -> tuple[int, int]:
+    """Make the reset calls of ``label``; (wall ns when the last call started, when it returned)."""
+    if label in ORDERS:
+        for i, node in enumerate(ORDERS[label]):
+            if i:
+                time.sleep(1.0)  # the timing under test (>= 1 s apart), not a wait for anything
+            t_start = time.time_ns()
+            _call(g, "--node", node)
+            t_last = time.time_ns()
+        return t_start, t_last
+    t_start = time.time_ns()
+    out = _call(g, *(["--pause", "1"] if label == "cartpole reset --pause 1" else []))
+    if label == "cartpole reset":
+        print("\n" + out.strip())
+    return t_start, time.time_ns()
+
+# --------------------------------------------------------------------------- the rig shared
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    """The running rig the two classes below share (the plant's kick strong enough to make the
+    pendulum fall, for the recovery).  Module scope, but only the classes at the end of this file use
+    it: every other test of the file has run before it starts (3 real-time nodes and a probe recording
+    1000 messages/s in this process beside another test's graph made the two-rig test time out on the
+    2-core CI machine)."""
+    tmp = tmp_path_factory.mktemp("reliability")
+    with graph(tmp) as g, probe(g.domain, record=(topics.TRUE_STATE, topics.VOLTAGE_CMD), depth=PROBE_DEPTH) as p:
+        _start_rig(g, None, "-p", "kick_pendulum_rad_s:=6.0")
+        wait_until(lambda: p.matched(topics.TRUE_STATE, topics.VOLTAGE_CMD), 30, what="probe matched")
+        wait_until(lambda: len(p.records[topics.VOLTAGE_CMD]) > 500, 30, what="the loop closed (500 commands)")
+        yield g, p
+
+
+@pytest.fixture(scope="class")
+def injector(rig):
+    """The hostile publisher process of the message cases (gone before the next class: its publishers
+    are second publishers on every loop topic while it lives)."""
+    g, _ = rig
+    inj = Injector(g.env)
+    try:
+        yield inj
+    finally:
+        inj.close()
+
+
+class TestMessagesIntoARunningGraph:
+    """All message cases against one running graph (``rig``), from one hostile publisher process."""
+
+    @pytest.mark.parametrize("duration", DURATIONS)
+    @pytest.mark.parametrize("case", list(CASES))
+    def test_message_case_refused_counted_pendulum_up(self, rig, injector, case, duration):
+        """Load: the 1 s cases passed beside two CPU-bound processes (and other tests: load average ~10): 200 of
+        200 refused in each, the plant applying 790-970 genuine commands a second, |theta| < 1 mrad."""
+        g, p = rig
+        _ensure_up(g, p)
+        now = time.time_ns()  # one instant for the three: the wait is for the slowest, not their sum
+        before = {n: _fresh_diag(p, n, now) for n in ("observer_node", "controller_node", "plant_node")}
+        t0 = time.time_ns()
+        sent = injector(case, duration=duration)
+        t1 = time.time_ns()
+        after = {n: _fresh_diag(p, n, t1 + S // 2) for n in ("observer_node", "controller_node", "plant_node")}
+        theta_stamps = [s for s, _ in list(p.records[topics.TRUE_STATE]) if t0 <= s <= t1]
+        theta = _theta(p, topics.TRUE_STATE, t0, t1)
+        commands = [s for s, _ in list(p.records[topics.VOLTAGE_CMD]) if t0 <= s <= t1]
+        span_s = (t1 - t0) / S
+        node, topic = CASES[case]
+        kinds = {k: n - _refusals(before[node], topic).get(k, 0) for k, n in _refusals(after[node], topic).items()}
+        refused = sum(kinds.values())
+        applied = _count(after["plant_node"], "commands_applied") - _count(before["plant_node"], "commands_applied")
+        unanswered = (_count(after["plant_node"], "unanswered_samples")
+                      - _count(before["plant_node"], "unanswered_samples"))
+        held = after["observer_node"].get("held_voltage_v")
+        print(f"\n{case}: sent {sent} at {RATE_HZ:g} Hz; refused {refused} by {node} "
+              f"({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()) if n)}); plant applied {applied} genuine "
+              f"commands in {span_s:.1f} s ({applied / span_s:.0f}/s; {unanswered} of its samples meanwhile "
+              f"unanswered); the probe saw {len(commands)} commands, "
+              f"{len(theta)} states; max |theta| {max(abs(t) for t in theta):.4f} rad; controller faults "
+              f"{after['controller_node']['faults']}; observer held_voltage_v {held}")
+        assert sent == int(RATE_HZ * duration)
+        # Every message delivered is refused and counted, and nothing else is: the refusals of the topic
+        # are at most the messages sent (a genuine one refused -- a foreign one taken as the last
+        # accepted, say -- would add to them).  Not every one sent is delivered: the node's
+        # subscription keeps the last 10 messages of the topic (shared with the 500 Hz genuine stream),
+        # and on a loaded machine a node that falls behind loses the oldest -- measured 89-100 %
+        # delivered here; 80 % asked for.
+        assert 0.8 * sent <= refused <= sent, (kinds, sent)
+        assert _covered(theta_stamps, t0, t1) and max(abs(t) for t in theta) < UP_RAD
+        # Genuine stream never locked out: commands seen from outside in every second of the
+        # window, and the plant applied them (500/s nominal; >= 100/s asked for because the shared
+        # test machine may be loaded -- a lockout applies ~0, and the pendulum would fall).
+        assert _covered(commands, t0, t1), "a second of the window without a genuine command"
+        assert applied / span_s > 100
+        # ... and by the plant's own counts over the same two snapshots: its samples were answered by an
+        # applied command, but for those the loaded machine left unanswered (a lockout: most unanswered);
+        # 90 % as the robustness test's foreign commands ask (docs/reliability.md).
+        assert applied >= 0.9 * (applied + unanswered), (applied, unanswered)
+        assert after["controller_node"]["faults"] == before["controller_node"]["faults"]
+        assert after["controller_node"]["fault"] == ""
+        if case.startswith("voltage_cmd"):
+            assert abs(float(held)) < 12.0  # never adopted the foreign 12 V
+        if case.startswith("reference"):
+            assert float(after["controller_node"]["reference_m"]) == 0.0
+
+
+    @pytest.mark.parametrize("case", ["joint_states_future2000", "state_estimate_future2000", "voltage_cmd_future2000"])
+    def test_single_far_future_stamp_loop_carries_on(self, rig, injector, case):
+        """One message stamped 2000 s ahead, then a 1 s window (was 2 s): a node that took the stamp as
+        its newest would refuse every genuine message after it, and the loop would stop at once (no
+        command applied after ~50 ms; > 100 applied in the second asked).  Load: passed beside two CPU-bound processes
+        (load average ~10)."""
+        g, p = rig
+        node, key = {"joint_states": ("observer_node", "refused joint_states future"),
+                     "state_estimate": ("controller_node", "refused state_estimate future"),
+                     "voltage_cmd": ("observer_node", "refused voltage_cmd future")}[case.rsplit("_", 1)[0]]
+        _ensure_up(g, p)
+        before = _fresh_diag(p, node, time.time_ns())
+        plant_before = _count(p.diag("plant_node"), "commands_applied")
+        t0 = time.time_ns()
+        assert injector(case, duration=0) == 1
+        time.sleep(1.0)  # the window observed (no synchronisation)
+        t1 = time.time_ns()
+        after = _fresh_diag(p, node, t1)
+        plant_after = _fresh_diag(p, "plant_node", t1)
+        applied = _count(plant_after, "commands_applied") - plant_before
+        theta_stamps = [s for s, _ in list(p.records[topics.TRUE_STATE]) if t0 <= s <= t1]
+        theta = _theta(p, topics.TRUE_STATE, t0, t1)
+        commands = [s for s, _ in list(p.records[topics.VOLTAGE_CMD]) if t0 <= s <= t1]
+        obs = p.diag("observer_node")
+        print(f"\n{case}: refused {_count(after, key) - _count(before, key)}; plant applied {applied} genuine "
+              f"commands in the next {(t1 - t0) / S:.1f} s (the probe saw {len(commands)}); max |theta| "
+              f"{max(abs(t) for t in theta):.4f} rad; observer estimate theta {obs['estimate_theta_rad']}, "
+              f"skipped {obs['skipped_samples']}")
+        assert _count(after, key) - _count(before, key) == 1
+        assert math.isfinite(float(obs["estimate_theta_rad"]))
+        assert _covered(theta_stamps, t0, t1) and max(abs(t) for t in theta) < UP_RAD
+        assert _covered(commands, t0, t1) and applied / ((t1 - t0) / S) > 100
+        assert p.diag("controller_node")["fault"] == ""
+
+    def test_refusals_logged_throttled_not_per_message(self, rig, injector):
+        g, _ = rig
+        # After the cases above (>= 160 refused references in make test, >= 800 in the soak), the
+        # controller's log has at most one refusal line per kind per second, and no line per accepted
+        # or refused reference.
+        duration = max((injector.ran.get(c, 0.0) for c in ("reference_100", "reference_1e9")), default=0.0) or SHORT_S
+        sent = sum(int(RATE_HZ * injector.ran[c]) for c in ("reference_100", "reference_1e9") if c in injector.ran)
+        log = g.log("controller_node")
+        lines = [line for line in log.splitlines() if "refused" in line and "reference" in line]
+        print(f"\ncontroller log: {len(lines)} reference refusal lines for {sent} references sent")
+        assert 0 < len(lines) <= 2 * (duration + 3)
+        assert any("beyond the rail" in line for line in lines)
+
+
+class TestTheRunningGraphAfterTheMessages:
+    """What else only needs a running rig, on the same ``rig``: the recovery from a fall, the
+    parameter dump, the parameter checks and, last, the missing input (it kills the plant)."""
+
+    @pytest.mark.parametrize("label", RECOVERIES)
+    def test_recovery_from_fallen_pendulum_any_timing(self, rig, label):
+        """Kick, fall, the reset calls of ``label``, then the loop back within 2 s and holding 3 s.
+        Load: passed beside two CPU-bound processes (load average ~10): the first command 9 ms after the last call
+        returned."""
+        g, p = rig
+        _ensure_up(g, p)
+        _fall(p, time.time_ns())
+        t_start, t_last = _recover(g, label)
+        dt = _back_up_within(p, t_last)
+        print(f"recovery ({label}): first command seen {dt * 1e3:.0f} ms after the last call returned (the "
+              f"last call's process took {(t_last - t_start) / S:.2f} s), then held 3 s")
+        if label == "cartpole reset":
+            assert p.diag("controller_node")["fault"] == ""
+        assert dt < 2.0, (label, dt)
+
+    def test_param_dump_round_trips_through_a_params_file(self, rig, tmp_path):
+        _, p = rig
+        nodes = ("plant_node", "observer_node", "controller_node")
         dumps = {}
         for n in nodes:
             wait_until(lambda: n in p.diag_messages, 30, what=f"{n} up")
@@ -459,41 +555,43 @@ def test_param_dump_round_trips_through_a_params_file(tmp_path):
         req.names = ["reference"]
         desc = p._call(DescribeParameters, "/controller_node/describe_parameters", req).descriptors[0].description
         assert "replaces the reference in use" in desc
-    # Load each dump back (the file alone, no shipped gains file) and dump again: identical.
-    (tmp_path / "again").mkdir()
-    with graph(tmp_path / "again") as g, probe(g.domain) as p:
-        for n in nodes:
-            g.start(n, params=str(dumps[n][0]))
-        for n in nodes:
-            wait_until(lambda: n in p.diag_messages, 30, what=f"{n} up from its dump")
-            _, flat = _dump(p, n)
-            assert flat == dumps[n][1], {k: (flat.get(k), v) for k, v in dumps[n][1].items() if flat.get(k) != v}
+        # Load each dump back (the file alone, no shipped gains file) and dump again: identical.
+        (tmp_path / "again").mkdir()
+        with graph(tmp_path / "again") as g2, probe(g2.domain) as p2:
+            for n in nodes:
+                g2.start(n, params=str(dumps[n][0]))
+            for n in nodes:
+                wait_until(lambda: n in p2.diag_messages, 30, what=f"{n} up from its dump")
+                _, flat = _dump(p2, n)
+                assert flat == dumps[n][1], {k: (flat.get(k), v) for k, v in dumps[n][1].items() if flat.get(k) != v}
 
-
-def test_reference_beyond_rail_refused_as_parameter(tmp_path):
-    with graph(tmp_path) as g, probe(g.domain) as p:
-        g.start("controller_node")
-        wait_until(lambda: "controller_node" in p.diag_messages, 30, what="controller up")
+    def test_reference_beyond_rail_refused_as_parameter(self, rig, tmp_path):
+        _, p = rig
         res = p.set_parameters("controller_node", reference=100.0)[0]
         assert not res.successful and "beyond the rail" in res.reason and "1.3 m" in res.reason
         assert p.set_parameters("controller_node", reference=0.5)[0].successful
         res = p.set_parameters("controller_node", estimate_timeout_s=1e-4)[0]
         assert not res.successful and "3 sample periods" in res.reason
-    (tmp_path / "start").mkdir()
-    with graph(tmp_path / "start") as g:
-        proc = g.start("controller_node", "-p", "reference:=100.0")
-        assert proc.wait(timeout=30) == 2
-        assert "beyond the rail" in g.log("controller_node")
+        assert p.set_parameters("controller_node", reference=0.0)[0].successful  # the rig as it was
+        (tmp_path / "start").mkdir()
+        with graph(tmp_path / "start") as g:
+            proc = g.start("controller_node", "-p", "reference:=100.0")
+            assert proc.wait(timeout=30) == 2
+            assert "beyond the rail" in g.log("controller_node")
 
-
-@pytest.mark.parametrize("domain", ["999", "abc"])
-def test_reset_cli_bad_domain_one_line_exit_2(domain):
-    from rosgraph import ros_env
-
-    env = ros_env(unique_domain_id())
-    env["ROS_DOMAIN_ID"] = domain
-    out = subprocess.run([PYTHON, "-m", "cartpole_ros.cli.main", "reset", "--timeout", "1"], env=env, cwd=REPO,
-                         capture_output=True, text=True, timeout=60)
-    assert out.returncode == 2
-    assert out.stderr.strip().splitlines() == [
-        f"cartpole reset: error: ROS_DOMAIN_ID '{domain}' must be an integer in [0, 232]"]
+    def test_missing_input_is_an_error_on_diagnostics(self, rig):
+        """Last on the shared rig: it kills the rig's plant."""
+        g, p = rig
+        _ensure_up(g, p)
+        t = time.time_ns()
+        wait_until(lambda: len(_commands_after(p, t)) > 200, 30,
+                   what="the loop running (200 commands)")
+        os.killpg(g.procs["plant_node"].pid, signal.SIGKILL)
+        killed = time.time_ns()
+        wait_until(lambda: "no measurements" in p.diag_messages.get("observer_node", ""), 10,
+                   what="observer: no measurements")
+        wait_until(lambda: p.diag_messages.get("controller_node", "").startswith("fault latched: no fresh estimate")
+                   or "no fresh estimates" in p.diag_messages.get("controller_node", ""), 10,
+                   what="controller: no estimates")
+        print(f"\nplant killed: observer '{p.diag_messages['observer_node']}', controller "
+              f"'{p.diag_messages['controller_node']}' ({(time.time_ns() - killed) / S:.1f} s after the kill)")

@@ -10,8 +10,13 @@ counters (their exit summaries):
   (stamped "now" with 1e9 V, stamped +10 s, NaN): refused and counted, the genuine stream
   never locked out.
 
-``make test`` runs short versions (15-20 s); ``make soak`` runs the 60 s versions of issue 8.  Latency ratios are printed benchmark figures, not
-assertions (docs/reliability.md).
+Tiers (issue 24): ``make test`` runs one short real-time run of each property -- 4 s of churn, the
+three CPU-bound processes beside a real-time run of 6 s, 5 s of foreign commands (see its test), the
+churn and foreign runs ending once what runs beside them is done; ``make soak`` runs the 60 s
+versions of issue 8 with their controls (the same run without churn; the same load at normal
+priority, whose p99 the real-time run must beat) and the alternating churn pairs.  Latency ratios
+are printed benchmark figures, not assertions (docs/reliability.md).  Each test says what load
+beside it it was sized for.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import json
 import math
 import os
 import re
+import signal
 import subprocess
 import sys
 import threading
@@ -36,16 +42,23 @@ RELEASED = "state released, plant time starts"
 
 
 class Run:
-    """One ``cartpole launch --summary --json`` run; ``beside(env)`` runs once the loop has closed."""
+    """One ``cartpole launch --summary --json`` run; ``beside(env)`` runs once the loop has closed.
 
-    def __init__(self, seconds: float, env_extra: dict | None = None):
+    ``seconds`` None: no ``--duration``; the run ends with SIGINT (as Ctrl-C: the nodes' summaries and
+    the JSON line as at the end of a duration) as soon as ``beside`` has returned -- as long as what
+    runs beside needs, however slowly the loaded machine starts it (a fixed 14 s ended before a slow
+    intruder's last command beside two CPU-bound processes; an 8 s run before late churn clients got
+    their answers)."""
+
+    def __init__(self, seconds: float | None, env_extra: dict | None = None):
         self.seconds = seconds
         self.env = ros_env(unique_domain_id(), **(env_extra or {}))
         self.lines: list[str] = []
         self.summary: dict = {}
 
     def __call__(self, beside=None) -> "Run":
-        proc = subprocess.Popen(CLI + ["--duration", str(self.seconds), "--summary", "--json"], env=self.env,
+        duration = ["--duration", str(self.seconds)] if self.seconds is not None else []
+        proc = subprocess.Popen(CLI + [*duration, "--summary", "--json"], env=self.env,
                                 cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                 start_new_session=True)
         reader = threading.Thread(target=lambda: self.lines.extend(l.rstrip("\n") for l in proc.stdout), daemon=True)
@@ -54,7 +67,9 @@ class Run:
             wait_until(lambda: any(RELEASED in l for l in self.lines) or proc.poll() is not None, 60,
                        what="the loop to close")
             self.beside_result = beside(self.env) if beside is not None else None
-            proc.wait(timeout=self.seconds + 60)
+            if self.seconds is None and proc.poll() is None:
+                os.kill(proc.pid, signal.SIGINT)
+            proc.wait(timeout=(self.seconds or 0.0) + 60)
         finally:
             if proc.poll() is None:
                 os.killpg(proc.pid, 9)
@@ -107,35 +122,44 @@ def churn(seconds: float):
     return beside
 
 
-def _churn_case(seconds: float):
-    quiet = Run(seconds)()
-    busy = Run(seconds)(churn(seconds - 4))
+def _churn_case(seconds: float | None, churn_s: float, control: bool = True):
+    """``churn_s`` of churn beside a ``seconds`` run (None: until the churn's last client is done); with
+    ``control`` first the same run without churn (the soak: the latency ratio's denominator, and the run
+    that shows the graph holds by itself)."""
+    quiet = Run(seconds)() if control else None
+    busy = Run(seconds)(churn(churn_s))
     res = busy.beside_result
-    print(f"\nwithout churn: {quiet.figures()}\nwith churn ({res['clients']} clients, {res['answered']} answered): "
-          f"{busy.figures()}\nlatency p99 ratio churn/quiet: {busy.latency_p99_ms / quiet.latency_p99_ms:.2f}"
-          f"\nclients by kind: {json.dumps(res.get('by_kind', {}))}")
+    print(f"\nwithout churn: {quiet.figures() if quiet else '(not run: the soak runs it)'}\nwith churn "
+          f"({res['clients']} clients, {res['answered']} answered): {busy.figures()}"
+          + (f"\nlatency p99 ratio churn/quiet: {busy.latency_p99_ms / quiet.latency_p99_ms:.2f}" if quiet else "")
+          + f"\nclients by kind: {json.dumps(res.get('by_kind', {}))}")
     # The clients really met the graph (else the test proves nothing) ...
     # (answered: the client got its reply / message / node listing within the CLI's own timeouts; on this
     # shared, loaded machine some of the slow-starting clients give up first)
-    assert res["clients"] >= 2 * (seconds - 4) - 2 and res["answered"] >= 0.5 * res["clients"], res
+    assert res["clients"] >= 2 * churn_s - 2 and res["answered"] >= 0.5 * res["clients"], res
     # ... and the loop never noticed them.
     # Judged as the issue asks: no fault, pendulum up, as in the run without churn beside it (the
     # control: docs/reliability.md's "no churn" rows, 0 faults, max |theta| the start angle).  Watchdog
     # trips (a 50 ms gap in the commands, 0 V for a moment) and the latency ratio are printed, not
     # asserted: other SCHED_FIFO graphs on the same CPUs of a shared machine cause them whatever this
     # graph does, and docs/reliability.md keeps the ratio (target <= 1.5) as a benchmark figure.
-    assert quiet.faults == 0 and quiet.max_theta < HELD_UP_RAD, quiet.figures()
+    if quiet is not None:
+        assert quiet.faults == 0 and quiet.max_theta < HELD_UP_RAD, quiet.figures()
     assert busy.faults == 0, busy.figures()
     assert busy.max_theta < HELD_UP_RAD, busy.figures()
 
 
 def test_churn_of_cli_processes_short():
-    _churn_case(20.0)
+    """A new client every 0.5 s for 4 s (8 clients; >= 6 started and half of them answered asked), the
+    run ending when the last client is done.  Load: passed beside two CPU-bound processes (and other
+    tests: load average ~10), 8 of 8 answered, no fault, max |theta| 0.02 rad; the same beside a fixed
+    8 s run had 3 of 8 answered (the graph stopped before the late clients' answers)."""
+    _churn_case(None, 4.0, control=False)
 
 
 @pytest.mark.soak
 def test_churn_of_cli_processes_60s():
-    _churn_case(64.0)
+    _churn_case(64.0, 60.0)
 
 
 @pytest.mark.soak
@@ -180,15 +204,19 @@ def burners(seconds: float, n: int = 3):
     return beside
 
 
-def _load_case(seconds: float):
+def _load_case(seconds: float, control: bool = True):
+    """Three CPU-bound processes beside a real-time ``seconds`` run; with ``control`` also beside the same
+    run at normal priority (the soak), whose plant p99 the real-time run must beat."""
     rt = Run(seconds)(burners(seconds - 2))
-    normal = Run(seconds, {"CARTPOLE_RT_PRIORITY": "0"})(burners(seconds - 2))
+    normal = Run(seconds, {"CARTPOLE_RT_PRIORITY": "0"})(burners(seconds - 2)) if control else None
     print(f"\n3 CPU-bound processes, SCHED_FIFO 50: {rt.figures()}\n"
-          f"3 CPU-bound processes, normal priority: {normal.figures()}")
+          f"3 CPU-bound processes, normal priority: {normal.figures() if normal else '(not run: the soak runs it)'}")
     assert any("scheduling: SCHED_FIFO 50" in l for l in rt.lines), "\n".join(rt.lines[:30])
-    assert any("real-time scheduling off" in l for l in normal.lines)
     assert rt.faults == 0, rt.figures()  # watchdog trips printed, not asserted (see _churn_case)
     assert rt.max_theta < HELD_UP_RAD, rt.figures()
+    if normal is None:
+        return
+    assert any("real-time scheduling off" in l for l in normal.lines)
     # docs/reliability.md: beside the burners real-time scheduling keeps the plant's p99 at a fifth (quiet
     # machine) to 1/24 of the normal-priority run's (3.2x in the worst documented pair); the
     # normal-priority run's pendulum is not judged (it fell in one 62 s run).
@@ -196,7 +224,9 @@ def _load_case(seconds: float):
 
 
 def test_cpu_load_beside_the_graph_short():
-    _load_case(15.0)
+    """A 6 s real-time run beside three CPU-bound processes (for 4 s of it).  Load: with two more
+    CPU-bound processes beside (load average ~10) no fault, max |theta| 0.02 rad, plant p99 2.3-8.6 ms."""
+    _load_case(6.0, control=False)
 
 
 @pytest.mark.soak
@@ -221,7 +251,7 @@ def foreign_commands(seconds: float, rate_hz: float = 200.0):
     answer then ignored as a duplicate).  Counted here, from outside the plant.
     """
     code = f"""
-import math, threading, time, rclpy
+import math, struct, threading, time, rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -234,13 +264,18 @@ def on_diag(arr):
     for st in arr.status:
         if "plant_node" in st.name:
             seen.extend(int(v.value) for v in st.values if v.key == "refused_nonfinite")
-def on_sample(m):
+# The samples' stamps read from the serialized message (CDR little-endian: 4 bytes of encapsulation, then
+# header.stamp sec int32, nanosec uint32 -- topics.stamp_ns of the message, without making one): the
+# 500 samples/s deserialized in Python kept this process's executor thread busy under load, and it held
+# the GIL the send loop below waits for (beside two CPU-bound processes 360 of the 1000 were sent).
+def on_sample(raw):
+    sec, nsec = struct.unpack_from("<iI", raw, 4)
     with lock:
-        sample_stamps.add(topics.stamp_ns(m))
-        newest[0] = max(newest[0], topics.stamp_ns(m))
+        sample_stamps.add(sec * 1_000_000_000 + nsec)
+        newest[0] = max(newest[0], sec * 1_000_000_000 + nsec)
 n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, 10)
 deep = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=5000)
-n.create_subscription(JointState, topics.JOINT_STATES, on_sample, deep)
+n.create_subscription(JointState, topics.JOINT_STATES, on_sample, deep, raw=True)
 ex = SingleThreadedExecutor(); ex.add_node(n)
 spinner = threading.Thread(target=ex.spin); spinner.start()
 msg = topics.make_voltage_cmd(); probes = 0; t = time.monotonic() + 60
@@ -256,12 +291,16 @@ while time.monotonic() < end:
     pub.publish(topics.write_voltage(msg, stamp, volts)); k += 1
     nxt += 1.0 / {rate_hz}; time.sleep(max(0.0, nxt - time.monotonic()))
 # every command acknowledged by the plant's reader, and a sample seen stamped after the last 1e9 V
-# command's instant (the samples its stamps could equal), each with a deadline
+# command's instant (the samples its stamps could equal), each with a deadline; the second one runs
+# on while the samples seen still get newer (this process working through its backlog: beside two
+# CPU-bound processes it took ~330 of the 500 samples/s and was still behind after 10 s)
 from rclpy.duration import Duration
 pub.wait_for_all_acked(Duration(seconds=10))
-t = time.monotonic() + 10
+t, last = time.monotonic() + 10, newest[0]
 while newest[0] <= huge[-1] and time.monotonic() < t:
     time.sleep(0.01)
+    if newest[0] != last:
+        t, last = time.monotonic() + 10, newest[0]
 with lock:
     coincident = sum(1 for s in huge if s in sample_stamps)
     got = len(sample_stamps)
@@ -281,7 +320,14 @@ print(k, probes, coincident, got, covered, flush=True)
 
 
 def test_foreign_commands_are_refused_and_never_lock_out_the_loop():
-    run = Run(14.0)(foreign_commands(5.0))
+    """5 s of foreign commands, the run ending when the intruder is done (was a fixed 14 s).  Still 5 s in
+    make test: ``sent >= 500`` of the 1000 due asks the intruder for half its rate, and on the loaded
+    machine it sent 314 in 4 s (449 in 3 s) -- a shorter send would ask more of the intruder, not of the
+    graph.  Load: passed alone with other tests running (load average ~10): 1000 of 1000 sent, 2987
+    samples seen by the intruder; docs/reliability.md has it beside two CPU-bound processes (978-1000 of
+    1000 counted).  Beside two CPU-bound processes *and* other tests (load average 9-16) the starved
+    intruder sent 63-360 of its 1000 (>= 500 asked): a load it is not sized for."""
+    run = Run(None)(foreign_commands(5.0))
     sent, probes, coincident, samples_seen = run.beside_result
     m = run.node_line("plant_node", r"(\d+) non-finite, \d+ malformed, \d+ stale, (\d+) future, (\d+) unmatched")
     nonfinite, future, unmatched = (int(v) for v in m.groups())

@@ -1,15 +1,20 @@
 """The launcher as a supervisor (issue 9), with real processes, judged from outside.
 
 * kill -9 of the launcher: every node gone 0.5 s later (by PID), the plant's last words 0 V;
-* a stdout pipe nobody reads for 30 s: the pendulum stays up (read from the bag with rosbags)
-  and the run's log files hold every line (checked against rcl's own log files of the nodes);
+* a stdout pipe nobody reads for a whole run (5 s; the soak 30 s): the pendulum stays up (read
+  from the bag with rosbags) and the run's log files hold every line (checked against rcl's own
+  log files of the nodes);
 * kill -9 of the recorder, and a recorder on a 2 MiB tmpfs: the loop runs to --duration, one
   line says what stopped, exit status 1, the bag is recoverable;
 * --respawn controller,observer: kill -9 of each, the pendulum held again (from the bag), the
   run ends normally; the time from the death to "held again" is printed (docs/reliability.md);
-* SIGINT stops of launched graphs at random moments (start-up included): no traceback
-  (CARTPOLE_SIGINT_RUNS, default 5; 50 for the issue's figure);
+* SIGINT stops of launched graphs at random moments (start-up included): no traceback (make
+  test: one stop; the soak: CARTPOLE_SIGINT_RUNS, default 5; 50 for the issue's figure);
 * each node's --help: exit 0, usage printed, no node made; an unknown argument: exit 2.
+
+Tiers (issue 24): ``make test`` runs one short real-time run of each property; ``make soak`` the
+30 s unread pipe and the repeated SIGINT stops.  Each real-time test says what load beside it it
+was sized for.
 """
 
 from __future__ import annotations
@@ -231,6 +236,8 @@ READBACK_WATCHER = textwrap.dedent(
 
 
 def test_kill9_of_the_launcher_leaves_no_node(tmp_path):
+    """Load: passed beside two CPU-bound processes (and other tests: load average ~10), the nodes gone 0.07 s
+    after the kill."""
     env = ros_env(unique_domain_id(), ROS_LOG_DIR=str(tmp_path / "logs"))
     proc = launch(["--duration", "60"], env)
     out = Output(proc)
@@ -286,16 +293,21 @@ def test_kill9_of_the_launcher_leaves_no_node(tmp_path):
 # --------------------------------------------------------------------------- logs that cannot block
 
 
-def test_unread_stdout_pipe_does_not_stall_the_loop(tmp_path):
-    """30 s with nobody reading the launcher's stdout, the plant logging ~22 kB/s (debug level:
-    rcl's "Calling timer" per sample) -- far beyond a 64 KiB pipe."""
+@pytest.mark.parametrize("seconds", [pytest.param(5, id="5s"), pytest.param(30, id="30s", marks=pytest.mark.soak)])
+def test_unread_stdout_pipe_does_not_stall_the_loop(tmp_path, seconds):
+    """A whole run (make test 5 s, the soak 30 s) with nobody reading the launcher's stdout, the plant
+    logging ~22 kB/s (debug level: rcl's "Calling timer" per sample): a 64 KiB pipe is full after ~3 s.
+    Load: passed beside two CPU-bound processes (load average ~10): 2514 samples over the 5 s, the largest gap
+    4 ms, 2658 console lines not shown."""
     bag = tmp_path / "bag"
     logs = tmp_path / "logs"
     script = tmp_path / "run.py"
+    # graph_check=False: the domain is this test's own (nothing to find), and the check's discovery wait
+    # (3.5 s) is test_second_graph_refused_and_a_namespace_beside_it's matter, not this test's.
     script.write_text(textwrap.dedent(f"""
         import sys
         from cartpole_ros.orchestration.launch import Launcher
-        sys.exit(Launcher(duration=30, record={str(bag)!r}, log_dir={str(logs)!r},
+        sys.exit(Launcher(duration={seconds}, record={str(bag)!r}, log_dir={str(logs)!r}, graph_check=False,
                           ros_args={{"plant": ["--log-level", "debug"]}}).run())
     """))
     env = ros_env(unique_domain_id())
@@ -305,7 +317,7 @@ def test_unread_stdout_pipe_does_not_stall_the_loop(tmp_path):
         deadline = time.monotonic() + 120
         while proc.poll() is None and not (bag / "params.yaml").exists() and time.monotonic() < deadline:
             time.sleep(0.2)  # the plant is released right after params.yaml is written
-        time.sleep(31.0)  # nobody reads for the whole run (not a discovery wait)
+        time.sleep(seconds + 1.0)  # nobody reads for the whole run (the condition tested, not a wait for anything)
         out = Output(proc)  # now someone reads
         status = proc.wait(timeout=120)
         out.join()
@@ -317,12 +329,12 @@ def test_unread_stdout_pipe_does_not_stall_the_loop(tmp_path):
     assert status == 0, text[-3000:]
     assert re.search(r"\[launch\] \d+ lines were not shown on the console", text)  # it did not keep up
     series = theta_series(bag)
-    # not stalled: samples over the whole 30 s, no gap a blocked plant would leave (the old
+    # not stalled: samples over the whole run, no gap a blocked plant would leave (the old
     # launcher's plant stopped in its logging call once its 64 KiB pipe was full)
     gaps = [b[0] - a[0] for a, b in zip(series, series[1:])]
     print(f"{len(series)} samples over {series[-1][0] - series[0][0]:.1f} s, largest gap {max(gaps):.3f} s "
           "(the loaded machine's plant rate, debug logging on)")
-    assert series[-1][0] - series[0][0] > 29.0 and max(gaps) < 1.0
+    assert series[-1][0] - series[0][0] > seconds - 1.0 and max(gaps) < 1.0
     max_theta = max(abs(th) for _t, th, _s in series)
     print(f"max |theta| over {len(series)} true_state samples: {max_theta:.4f} rad")
     assert max_theta < HELD_UP_RAD
@@ -350,9 +362,12 @@ def _recover_and_read(bag: Path, env) -> list:
 
 
 def test_kill9_of_the_recorder_keeps_the_loop(tmp_path):
+    """Load: passed beside two CPU-bound processes with other tests beside (load average ~11); in one
+    such run the recording had not started after the 90 s wait below."""
     env = ros_env(unique_domain_id(), ROS_LOG_DIR=str(tmp_path / "logs"))
     bag = tmp_path / "bag"
-    proc = launch(["--duration", "10", "--record", str(bag), "--summary"], env)
+    # 6 s: the kill comes once 512 KiB are flushed (~2 s of the loop), the loop then runs on to the end
+    proc = launch(["--duration", "6", "--record", str(bag), "--summary"], env)
     out = Output(proc)
     try:
         wait_until(lambda: out.has("plant released"), 90, what="the recording to start")
@@ -370,10 +385,10 @@ def test_kill9_of_the_recorder_keeps_the_loop(tmp_path):
     said = [line for line in out.lines if line.startswith("[launch] recorder exited")]
     assert said == ["[launch] recorder exited with status -9 (SIGKILL): the recording stops here; "
                     "the loop keeps running (this run will end incomplete)"], text[-3000:]
-    assert "[launch] duration 10 s reached: stopping the nodes" in text
+    assert "[launch] duration 6 s reached: stopping the nodes" in text
     assert "run incomplete: recorder exited with status -9 (SIGKILL)" in text
     m = re.search(r"max \|theta\| ([\d.]+) rad", text)
-    assert m and float(m.group(1)) < HELD_UP_RAD, text[-2000:]  # held for the whole 10 s
+    assert m and float(m.group(1)) < HELD_UP_RAD, text[-2000:]  # held for the whole 6 s
     series = _recover_and_read(bag, env)
     assert len(series) > 500, len(series)  # what was flushed before the kill
 
@@ -387,17 +402,18 @@ def _mount_tmpfs(path: Path, size: str) -> bool:
 
 
 def test_recorder_on_a_full_disk_keeps_the_loop(tmp_path):
+    """Load: passed beside two CPU-bound processes (load average ~10)."""
     small = tmp_path / "small"
     if not _mount_tmpfs(small, "2m"):
         pytest.skip("mounting a 2 MiB tmpfs needs root (and mount); the disk-full path is not exercised here")
     try:
-        # A 15 s run at 500 Hz is ~37000 messages, ~4 MiB of MCAP: 1 MiB of other data on the
-        # 2 MiB filesystem leaves room for ~8000 (a few seconds), so it fills up early in the run
-        # and what was flushed before is enough to check (with 1.5 MiB taken, only ~460 true states).
+        # An 8 s run at 500 Hz is ~20000 messages, ~2 MiB of MCAP: 1 MiB of other data on the
+        # 2 MiB filesystem leaves room for ~8000 (~3 s), so it fills up early in the run and what
+        # was flushed before is enough to check (with 1.5 MiB taken, only ~460 true states).
         (small / "other-data").write_bytes(bytes(1 << 20))
         env = ros_env(unique_domain_id(), ROS_LOG_DIR=str(tmp_path / "logs"))
         bag = small / "bag"
-        proc = launch(["--duration", "15", "--record", str(bag), "--summary"], env)
+        proc = launch(["--duration", "8", "--record", str(bag), "--summary"], env)
         out = Output(proc)
         try:
             status = proc.wait(timeout=180)
@@ -413,7 +429,7 @@ def test_recorder_on_a_full_disk_keeps_the_loop(tmp_path):
         assert str(bag) in rec_lines[0] and "bytes free of" in rec_lines[0] and "--recover" in rec_lines[0]
         said = [line for line in out.lines if line.startswith("[launch] recorder exited with status")]
         assert len(said) == 1 and "No space left on device" in said[0], said
-        assert "[launch] duration 15 s reached: stopping the nodes" in text
+        assert "[launch] duration 8 s reached: stopping the nodes" in text
         m = re.search(r"max \|theta\| ([\d.]+) rad", text)
         assert m and float(m.group(1)) < HELD_UP_RAD, text[-2000:]
         # recover in place on the still-full disk: done, or -- when even metadata.yaml does not fit
@@ -469,6 +485,9 @@ def held_again_after(series, died: float, hold_s: float = 1.0, tol: float = 0.1,
 
 
 def test_respawn_controller_and_observer(tmp_path):
+    """Load: held again 0.4 s after each kill alone; passed beside two CPU-bound processes with other tests
+    beside (load average ~12), and in one such run the controller's standby had not closed the loop
+    again after 30 s (the wait below)."""
     env = ros_env(unique_domain_id(), ROS_LOG_DIR=str(tmp_path / "logs"))
     bag = tmp_path / "bag"
     # No --duration: the run ends with SIGINT once both respawns are seen and the loop has run 2 s after the
@@ -538,10 +557,13 @@ def _current_pid(out: Output, name: str) -> int:
 # --------------------------------------------------------------------------- clean shutdown
 
 
-def test_sigint_stops_print_no_traceback(tmp_path):
+@pytest.mark.parametrize("runs", [pytest.param(1, id="1"), pytest.param(None, id="repeated", marks=pytest.mark.soak)])
+def test_sigint_stops_print_no_traceback(tmp_path, runs):
     """SIGINT at a random moment (0-5 s after the launcher's first line: during the nodes' imports,
-    discovery, the closed loop); CARTPOLE_SIGINT_RUNS runs (default 5; the issue's figure is 50)."""
-    runs = int(os.environ.get("CARTPOLE_SIGINT_RUNS", "5"))
+    discovery, the closed loop); make test one stop (2.3 s after that line: the nodes starting), the
+    soak CARTPOLE_SIGINT_RUNS runs (default 5; the issue's figure is 50).  Load: the one stop passed
+    beside two CPU-bound processes (load average ~10)."""
+    runs = runs or int(os.environ.get("CARTPOLE_SIGINT_RUNS", "5"))
     rng = random.Random(9)
     bad_runs = []
     statuses = []
@@ -575,6 +597,7 @@ def test_sigint_stops_print_no_traceback(tmp_path):
 
 
 def test_second_graph_refused_and_a_namespace_beside_it(tmp_path):
+    """Load: passed beside two CPU-bound processes (load average ~10), rig2's max |theta| 0.02 rad."""
     env = ros_env(unique_domain_id(), ROS_LOG_DIR=str(tmp_path / "logs"))
     first = launch([], env)  # runs until stopped: rig2's whole run must fall inside it, however loaded the host
     out = Output(first)
@@ -588,7 +611,7 @@ def test_second_graph_refused_and_a_namespace_beside_it(tmp_path):
         assert "a rig graph is already running in the default namespace" in second.stderr
         assert "[launch] started" not in second.stdout
         bag = tmp_path / "rig2_bag"
-        rig2 = launch(["--namespace", "rig2", "--duration", "4", "--record", str(bag), "--summary", "--json"], env)
+        rig2 = launch(["--namespace", "rig2", "--duration", "3", "--record", str(bag), "--summary", "--json"], env)
         rig2_out = Output(rig2)
         try:
             # The default pinning ('auto') puts rig2's nodes beside the first graph's, not onto its
@@ -624,7 +647,8 @@ def test_second_graph_refused_and_a_namespace_beside_it(tmp_path):
 
 def test_plant_exec_driver_in_place_of_plant_node(tmp_path):
     """A third-party driver executable (here a wrapper script around the simulator node) as the
-    plant: started and logged by its own name, the summary works, nothing assumes plant_node."""
+    plant: started and logged by its own name, the summary works, nothing assumes plant_node.
+    Load: passed beside two CPU-bound processes (load average ~10)."""
     driver = tmp_path / "acme_driver"
     driver.write_text(f"#!/bin/sh\nexec {PYTHON} -m cartpole_ros.ros.nodes.plant_node \"$@\"\n")
     driver.chmod(0o755)
@@ -632,7 +656,7 @@ def test_plant_exec_driver_in_place_of_plant_node(tmp_path):
     # With --record: a driver is not held, so the loop is -- observer and controller start once the
     # recorder listens to the driver, and the bag holds the loop's start.
     bag = tmp_path / "bag"
-    res = subprocess.run([*CARTPOLE, "launch", "--plant", f"exec:{driver}", "--duration", "5", "--summary",
+    res = subprocess.run([*CARTPOLE, "launch", "--plant", f"exec:{driver}", "--duration", "3", "--summary",
                           "--record", str(bag)], env=env, cwd=REPO, capture_output=True, text=True, timeout=180)
     text = res.stdout + res.stderr
     assert res.returncode == 0, text[-3000:]
