@@ -11,11 +11,12 @@ FileDescriptorSet.  No cartpole_ros code runs in it.  `make setup` installs it (
   per 1 s window on /diagnostics and for the whole run) is compared with a run without it, and
   the stuck client is seen to lose frames (the server drops for it, it does not wait).
 
-Tiers (issue 24): ``make test`` runs one launch, ``cartpole launch --namespace rig2 --view``,
-shared by the tests that only observe it (the scene check on the rig's /rig2/... topics, the
-namespace check), and ``cartpole play --view`` of the last 6.6 s of bags/demo.  ``make soak``
+Tiers (issue 24): ``make test`` runs one launch, ``cartpole launch --namespace rig2 --view``, and
+one Foxglove client on it, shared by the tests that only observe them (the scene check on the
+rig's /rig2/... topics, the namespace check), and ``cartpole play --view`` with a stand-in viewer and player.  ``make soak``
 runs the scene check on a launch in the default namespace (the same property, another
-parametrization) and the stuck-client measurement: two launches of 3 x 10 s phases.  It is not
+parametrization), ``cartpole play --view`` of the last 6.6 s of bags/demo with Foxglove's client,
+and the stuck-client measurement: two launches of 3 x 10 s phases.  The last is not
 made short: the server drops for a stuck client only once the loopback buffers (up to 2.8 MB
 seen) and its 1024-message queue are full, and 10 s of stall are just about that (in the runs
 of docs/view.md some 10 s stalls overflowed them, others fitted), and the criterion is the
@@ -161,38 +162,35 @@ def _start_view_launch(tmp_path, extra_args, duration):
 RIG2 = "/rig2"  # the namespace of the shared launch
 
 
-@pytest.fixture(scope="module")
-def rig2_view(tmp_path_factory):
-    """One ``cartpole launch --namespace rig2 --reference-step 0.3@2 --view PORT`` for the tests that
-    only observe a running graph (the scene check of `make test`, the namespace check): (launch, port).
-    The first test's client starts as the loop closes, so it sees the step at 2 s.  Ended (SIGINT)
-    when the module is done."""
-    launch, port = _start_view_launch(tmp_path_factory.mktemp("rig2_view"),
-                                      ["--namespace", "rig2", "--reference-step", "0.3@2"], duration=600)
+def _scene_run(tmp_path, ns: str, duration: float = 60) -> tuple[Path, list[str]]:
+    """``cartpole launch [--namespace NS] --reference-step 0.3@2 --view PORT``, Foxglove's client on the
+    scene test's topics for 5 s from the loop's closing (so it sees the step at 2 s), then the launch
+    ended: (the client's output, the launch's lines)."""
+    launch, port = _start_view_launch(tmp_path, [*(["--namespace", ns.strip("/")] if ns else []),
+                                                 "--reference-step", "0.3@2"], duration=duration)
     try:
-        yield launch, port
+        out = tmp_path / "client.jsonl"
+        client = _client(port, out, topics=(f"{ns}/cartpole/joint_states", f"{ns}/cartpole/scene",
+                                            f"{ns}/cartpole/scene_tf", f"{ns}/robot_description",
+                                            f"{ns}/cartpole/view_status"), seconds=5.0)
+        assert _finish(client, 30) == 0, out.read_text()[-3000:] + "\n".join(launch.lines)
     finally:
         launch.end()
+    return out, launch.lines
+
+
+@pytest.fixture(scope="module")
+def rig2_view(tmp_path_factory):
+    """One ``cartpole launch --namespace rig2 --view`` and one Foxglove client on it (_scene_run) for the
+    tests that only observe them: the scene check of `make test` and the namespace check."""
+    return _scene_run(tmp_path_factory.mktemp("rig2_view"), RIG2)
 
 
 @pytest.mark.parametrize("ns", [pytest.param(RIG2, id="rig2"), pytest.param("", id="default", marks=pytest.mark.soak)])
 def test_scene_equals_joint_states_of_the_same_stamp(tmp_path, request, ns):
     """The scene equals the joint states of the same stamp; `make test` on the shared /rig2 launch
     (the namespace test's), the soak on a launch of its own in the default namespace."""
-    own = not ns
-    if own:
-        launch, port = _start_view_launch(tmp_path, ["--reference-step", "0.3@2"], duration=60)  # ended when the client is done
-    else:
-        launch, port = request.getfixturevalue("rig2_view")  # ended by the fixture
-    try:
-        out = tmp_path / "client.jsonl"
-        client = _client(port, out, topics=(f"{ns}/cartpole/joint_states", f"{ns}/cartpole/scene",
-                                            f"{ns}/cartpole/scene_tf", f"{ns}/robot_description",
-                                            f"{ns}/cartpole/view_status"), seconds=5.0)
-        assert _finish(client, 30) == 0, out.read_text()[-3000:]
-    finally:
-        if own:
-            launch.end()
+    out, _lines = request.getfixturevalue("rig2_view") if ns == RIG2 else _scene_run(tmp_path, ns)
     records, summary = _records(out)
     assert summary is not None and summary["serverName"], out.read_text()[-2000:]
     adv = summary["advertised"]
@@ -510,10 +508,66 @@ def test_stuck_client_does_not_slow_the_loop(tmp_path):
 # for a slow start (its node process) and save the player 6 s of messages nobody reads.
 PLAY_START_S = 6.0
 
+# A stand-in for the viewer process: the real one's start line, then it waits for SIGINT.
+STANDIN_VIEWER = """
+import signal, sys, threading
+stop = threading.Event()
+signal.signal(signal.SIGINT, lambda *_: stop.set())
+print("view: Foxglove WebSocket server on ws://127.0.0.1:0 (stand-in)", flush=True)
+stop.wait(60)
+print("stand-in viewer: got SIGINT" if stop.is_set() else "stand-in viewer: no SIGINT", flush=True)
+"""
 
+
+@pytest.mark.parametrize("viewer", ["starts", "dies"])
+def test_play_view_runs_the_viewer_around_the_player(monkeypatch, viewer):
+    """`cartpole play BAG --view PORT` (no ROS): the viewer process is made with the port and the bag's
+    params.yaml, is up (its start line seen) before the player runs and is ended with SIGINT after; a
+    viewer that exits before its start line is one error line, exit 2, and nothing is played.  The
+    viewer and the player are stand-ins; the real ones: test_play_view_serves_the_replayed_bag (soak)."""
+    from test_analysis_support import main_result
+
+    from cartpole_ros.cli.commands import play
+    from cartpole_ros.tools.view import process
+
+    made, played = [], []
+    real_from_args = process.Viewer.from_args.__func__
+
+    def from_args(cls, args, params=None):
+        v = real_from_args(cls, args, params)
+        made.append((v, list(v.argv)))
+        v.argv = [sys.executable, "-c", STANDIN_VIEWER if viewer == "starts" else "import sys; sys.exit(3)"]
+        return v
+
+    def fake_play(*_a):
+        (v, _argv), = made
+        played.append(v.proc is not None and v.proc.poll() is None)
+
+    monkeypatch.setattr(process.Viewer, "from_args", classmethod(from_args))
+    monkeypatch.setattr(play, "_play", fake_play)
+    bag = REPO / "bags" / "demo"
+    res = main_result("play", str(bag), "--view", "8799")
+    (v, argv), = made
+    assert argv[argv.index("--port") + 1] == "8799" and argv[argv.index("--params") + 1] == str(bag / "params.yaml")
+    assert argv[argv.index("-m") + 1:argv.index("-m") + 3] == ["cartpole_ros.cli.main", "view"], argv
+    assert v.proc is None  # ended and reaped
+    if viewer == "starts":
+        assert res.returncode == 0 and played == [True], (res, played)
+        assert "[view] stand-in viewer: got SIGINT" in res.stderr, res.stderr
+    else:
+        assert res.returncode == 2 and played == [], (res, played)
+        assert res.stderr.strip().splitlines()[-1] == (
+            "cartpole play: error: --view: the viewer did not start (see its [view] lines above)"), res.stderr
+
+
+@pytest.mark.soak
 def test_play_view_serves_the_replayed_bag(tmp_path):
     """`cartpole play bags/demo --view PORT`: the recorded joint states reach Foxglove's client
-    and the scene shows the recorded x and theta of the same stamp."""
+    and the scene shows the recorded x and theta of the same stamp.
+
+    Soak tier (issue 24): ~25 s of processes (viewer, player, Foxglove's client) for a second way in
+    to the scene check that `make test` makes on the shared launch; `make test` checks this way in
+    with stand-ins (test_play_view_runs_the_viewer_around_the_player)."""
     env = ros_env(unique_domain_id())
     port = _free_port()
     play = subprocess.Popen([sys.executable, "-m", "cartpole_ros.cli.main", "play", str(REPO / "bags" / "demo"),
@@ -562,14 +616,10 @@ def test_play_view_serves_the_replayed_bag(tmp_path):
     assert set(joints) <= recorded
 
 
-def test_view_follows_the_graph_namespace(tmp_path, rig2_view):
+def test_view_follows_the_graph_namespace(rig2_view):
     """`cartpole launch --namespace rig2 --view`: the viewer serves the rig's /rig2/... topics
-    (the module's shared launch)."""
-    launch, port = rig2_view
-    out = tmp_path / "client.jsonl"
-    client = _client(port, out, topics=("/rig2/cartpole/joint_states", "/rig2/cartpole/scene",
-                                        "/rig2/robot_description"), seconds=2.5)
-    assert _finish(client, 30) == 0, out.read_text()[-3000:] + "\n".join(launch.lines)
+    (the module's shared launch and client)."""
+    out, _lines = rig2_view
     records, summary = _records(out)
     assert "/rig2/cartpole/joint_states" in summary["advertised"], summary["advertised"]
     assert "/cartpole/joint_states" not in summary["advertised"]
