@@ -221,7 +221,12 @@ def recorded_launch(request, tmp_path_factory) -> dict:
     """One real-time ``cartpole launch --duration D --summary --record BAG`` observed from outside, before
     and while it runs: a free-standing ``cartpole record`` on its domain, an outside subscriber (this file
     as a script), and a ``cartpole record --duration 6.5`` on an empty domain; then, the launch over,
-    ``cartpole play BAG`` watched by the same subscriber.  Returns what each of them said and wrote."""
+    ``cartpole play BAG`` watched by the same subscriber.  Returns what each of them said and wrote.
+
+    Load: real time.  Beside other developers' graphs and two CPU-bound processes (load average 5-11)
+    the 6 s run recorded 2888-3002 of its ~3000 samples a topic and passed; in one run beside their
+    real-time soak runs (load average 5-9) the bag held ~1100 joint states of the 3000 periods and the
+    > 1000 asked failed, as the 15 s run's > 5000 would have at that rate."""
     duration = request.param
     tmp_path = tmp_path_factory.mktemp(f"record_{duration:g}s")
     domain, other = unique_domain_id(), unique_domain_id()
