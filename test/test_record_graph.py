@@ -21,7 +21,8 @@ Both observe one launch (issue 24: tests that only observe a running graph share
 free-standing recorder and the outside subscriber are started before `cartpole launch
 --duration D --summary --record DIR`, the recorder on an empty domain beside them.  `make
 test`: D = 6 s (~3000 messages a loop topic, > 1000 seen from outside); `make soak`: D = 15 s
-(~7500, > 5000 seen).
+(~7500, > 5000 seen), and the replay of the bag (`cartpole play DIR`) to the same subscriber
+(the player's rule is checked in `make test` by test_bag_play.py).
 """
 
 from __future__ import annotations
@@ -217,11 +218,11 @@ MIN_SEEN = {6.0: 1000, 15.0: 5000}
 
 
 @pytest.fixture(scope="module", params=LAUNCH_S)
-def recorded_launch(request, tmp_path_factory) -> dict:
+def recorded_launch(request, tmp_path_factory):
     """One real-time ``cartpole launch --duration D --summary --record BAG`` observed from outside, before
     and while it runs: a free-standing ``cartpole record`` on its domain, an outside subscriber (this file
-    as a script), and a ``cartpole record --duration 6.5`` on an empty domain; then, the launch over,
-    ``cartpole play BAG`` watched by the same subscriber.  Returns what each of them said and wrote.
+    as a script, kept running for the replay of the soak: ``replayed``), and a ``cartpole record
+    --duration 6.5`` on an empty domain.  Yields what each of them said and wrote.
 
     Load: real time.  Beside other developers' graphs and two CPU-bound processes (load average 5-11)
     the 6 s run recorded 2888-3002 of its ~3000 samples a topic and passed; in one run beside their
@@ -266,21 +267,27 @@ def recorded_launch(request, tmp_path_factory) -> dict:
             return all(last.get(t) == "0" for t in LOOP_TOPICS)
 
         wait_until(publishers_gone, 30, what="the recorder to see the loop's publishers gone")
-        stop(rec, grace=10.0)  # before the replay: it records the launch only
+        stop(rec, grace=10.0)  # before any replay: it records the launch only
         reader.join(timeout=10)
         r["rec_returncode"], r["rec_err"] = rec.returncode, "".join(err_lines)
         r["seen"] = _snapshot(watcher, seen_path)
-        # replay with the plant gone, watched by the same outside subscriber
-        t0 = time.monotonic()
-        play = start([*CARTPOLE, "play", str(bag)], env)
-        procs.append(play)
-        r["play_out"], _ = play.communicate(timeout=60 + 2 * duration)
-        r["play_s"] = time.monotonic() - t0
-        assert play.returncode == 0, r["play_out"]
-        r["after"] = _end_watcher(watcher, seen_path)
         lonely_out, lonely_err = lonely.communicate(timeout=30)
         r["lonely"] = (lonely.returncode, lonely_out, lonely_err)
-    return r
+        r["procs"], r["watcher"], r["seen_path"] = procs, watcher, seen_path  # for the replay (soak)
+        yield r
+
+
+@pytest.fixture(scope="module")
+def replayed(recorded_launch: dict) -> dict:
+    """The launch over, ``cartpole play BAG`` watched by the same outside subscriber (then ended)."""
+    r = recorded_launch
+    t0 = time.monotonic()
+    play = start([*CARTPOLE, "play", str(r["bag"])], r["env"])
+    r["procs"].append(play)
+    play_out, _ = play.communicate(timeout=60 + 2 * r["duration"])
+    play_s = time.monotonic() - t0
+    assert play.returncode == 0, play_out
+    return {"play_out": play_out, "play_s": play_s, "after": _end_watcher(r["watcher"], r["seen_path"])}
 
 
 def test_record_beside_launch(recorded_launch: dict) -> None:
@@ -310,8 +317,8 @@ def test_record_beside_launch(recorded_launch: dict) -> None:
 
 def test_launch_record_checked_from_outside(recorded_launch: dict) -> None:
     r = recorded_launch
-    out, bag, env, seen, after, play_out = r["out"], r["bag"], r["env"], r["seen"], r["after"], r["play_out"]
-    launch_s, play_s, duration = r["launch_s"], r["play_s"], r["duration"]
+    out, bag, env, seen = r["out"], r["bag"], r["env"], r["seen"]
+    launch_s, duration = r["launch_s"], r["duration"]
     counts, nonfinite = _mcap_read(bag)
     assert "plant released" in out
     assert (bag / "metadata.yaml").is_file() and (bag / "params.yaml").is_file()
@@ -339,6 +346,17 @@ def test_launch_record_checked_from_outside(recorded_launch: dict) -> None:
     assert metrics["params"].endswith("params.yaml")
     assert 0 < metrics["max_abs_theta_rad"] < 0.1 and 0 < metrics["max_abs_voltage_v"] <= 12.0
 
+
+@pytest.mark.soak
+def test_play_of_the_recorded_bag_checked_from_outside(recorded_launch: dict, replayed: dict) -> None:
+    """`cartpole play` of the launch's bag, the plant gone, to the same outside subscriber: the bag from the
+    first message received on.  Soak tier (issue 24): the player's rule (every message from the first
+    received on, in order; the start may be lost to discovery) is checked in `make test` by
+    test_bag_play.py on a synthetic bag; this replays a real recording, 500 Hz on six topics."""
+    r = recorded_launch
+    bag, seen = r["bag"], r["seen"]
+    after, play_out, play_s = replayed["after"], replayed["play_out"], replayed["play_s"]
+    counts, _nonfinite = _mcap_read(bag)
     topic = "/cartpole/joint_states"
     got, recorded = after["counts"][topic] - seen["counts"][topic], counts[topic]
     # What the player delivered, in order, against the bag: docs/bags.md says the first messages can
