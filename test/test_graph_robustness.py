@@ -323,10 +323,9 @@ def test_foreign_commands_are_refused_and_never_lock_out_the_loop():
     """5 s of foreign commands, the run ending when the intruder is done (was a fixed 14 s).  Still 5 s in
     make test: ``sent >= 500`` of the 1000 due asks the intruder for half its rate, and on the loaded
     machine it sent 314 in 4 s (449 in 3 s) -- a shorter send would ask more of the intruder, not of the
-    graph.  Load: passed alone with other tests running (load average ~10): 1000 of 1000 sent, 2987
-    samples seen by the intruder; docs/reliability.md has it beside two CPU-bound processes (978-1000 of
-    1000 counted).  Beside two CPU-bound processes *and* other tests (load average 9-16) the starved
-    intruder sent 63-360 of its 1000 (>= 500 asked): a load it is not sized for."""
+    graph.  Load: passed beside two CPU-bound processes with other tests running (load average ~10):
+    895 of 1000 sent, no fault; with more beside (load average 9-16: other tests' CPU-bound processes
+    too) the starved intruder sent 63-360 (>= 500 asked), a load it is not sized for."""
     run = Run(None)(foreign_commands(5.0))
     sent, probes, coincident, samples_seen = run.beside_result
     m = run.node_line("plant_node", r"(\d+) non-finite, \d+ malformed, \d+ stale, (\d+) future, (\d+) unmatched")

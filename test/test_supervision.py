@@ -362,12 +362,15 @@ def _recover_and_read(bag: Path, env) -> list:
 
 
 def test_kill9_of_the_recorder_keeps_the_loop(tmp_path):
-    """Load: passed beside two CPU-bound processes with other tests beside (load average ~11); in one
-    such run the recording had not started after the 90 s wait below."""
+    """Load: passed alone and beside two CPU-bound processes with other tests beside (load average
+    ~11); in two of four such runs it failed: the recording had not started after the 90 s wait below,
+    and (once) the pendulum fell (538 commands refused as stale)."""
     env = ros_env(unique_domain_id(), ROS_LOG_DIR=str(tmp_path / "logs"))
     bag = tmp_path / "bag"
-    # 6 s: the kill comes once 512 KiB are flushed (~2 s of the loop), the loop then runs on to the end
-    proc = launch(["--duration", "6", "--record", str(bag), "--summary"], env)
+    # 10 s, as before the tiers: the kill comes once 512 KiB are flushed (~2 s of the loop on a quiet
+    # machine), the loop then runs on to the end.  With 6 s, under load (other graphs beside) the flush
+    # came after the duration: the kill met a recorder being stopped ("not closed cleanly").
+    proc = launch(["--duration", "10", "--record", str(bag), "--summary"], env)
     out = Output(proc)
     try:
         wait_until(lambda: out.has("plant released"), 90, what="the recording to start")
@@ -385,10 +388,10 @@ def test_kill9_of_the_recorder_keeps_the_loop(tmp_path):
     said = [line for line in out.lines if line.startswith("[launch] recorder exited")]
     assert said == ["[launch] recorder exited with status -9 (SIGKILL): the recording stops here; "
                     "the loop keeps running (this run will end incomplete)"], text[-3000:]
-    assert "[launch] duration 6 s reached: stopping the nodes" in text
+    assert "[launch] duration 10 s reached: stopping the nodes" in text
     assert "run incomplete: recorder exited with status -9 (SIGKILL)" in text
     m = re.search(r"max \|theta\| ([\d.]+) rad", text)
-    assert m and float(m.group(1)) < HELD_UP_RAD, text[-2000:]  # held for the whole 6 s
+    assert m and float(m.group(1)) < HELD_UP_RAD, text[-2000:]  # held for the whole 10 s
     series = _recover_and_read(bag, env)
     assert len(series) > 500, len(series)  # what was flushed before the kill
 
@@ -407,13 +410,13 @@ def test_recorder_on_a_full_disk_keeps_the_loop(tmp_path):
     if not _mount_tmpfs(small, "2m"):
         pytest.skip("mounting a 2 MiB tmpfs needs root (and mount); the disk-full path is not exercised here")
     try:
-        # An 8 s run at 500 Hz is ~20000 messages, ~2 MiB of MCAP: 1 MiB of other data on the
-        # 2 MiB filesystem leaves room for ~8000 (~3 s), so it fills up early in the run and what
+        # A 10 s run at 500 Hz is ~25000 messages, ~2.7 MiB of MCAP (was 15 s): 1 MiB of other data on
+        # the 2 MiB filesystem leaves room for ~8000 (~3 s), so it fills up early in the run and what
         # was flushed before is enough to check (with 1.5 MiB taken, only ~460 true states).
         (small / "other-data").write_bytes(bytes(1 << 20))
         env = ros_env(unique_domain_id(), ROS_LOG_DIR=str(tmp_path / "logs"))
         bag = small / "bag"
-        proc = launch(["--duration", "8", "--record", str(bag), "--summary"], env)
+        proc = launch(["--duration", "10", "--record", str(bag), "--summary"], env)
         out = Output(proc)
         try:
             status = proc.wait(timeout=180)
@@ -429,7 +432,7 @@ def test_recorder_on_a_full_disk_keeps_the_loop(tmp_path):
         assert str(bag) in rec_lines[0] and "bytes free of" in rec_lines[0] and "--recover" in rec_lines[0]
         said = [line for line in out.lines if line.startswith("[launch] recorder exited with status")]
         assert len(said) == 1 and "No space left on device" in said[0], said
-        assert "[launch] duration 8 s reached: stopping the nodes" in text
+        assert "[launch] duration 10 s reached: stopping the nodes" in text
         m = re.search(r"max \|theta\| ([\d.]+) rad", text)
         assert m and float(m.group(1)) < HELD_UP_RAD, text[-2000:]
         # recover in place on the still-full disk: done, or -- when even metadata.yaml does not fit
@@ -486,8 +489,8 @@ def held_again_after(series, died: float, hold_s: float = 1.0, tol: float = 0.1,
 
 def test_respawn_controller_and_observer(tmp_path):
     """Load: held again 0.4 s after each kill alone; passed beside two CPU-bound processes with other tests
-    beside (load average ~12), and in one such run the controller's standby had not closed the loop
-    again after 30 s (the wait below)."""
+    beside (load average ~12), and in two of four such runs it failed: the controller's standby had not
+    closed the loop again after 30 s, and the loop had not commanded 1000 samples in 60 s."""
     env = ros_env(unique_domain_id(), ROS_LOG_DIR=str(tmp_path / "logs"))
     bag = tmp_path / "bag"
     # No --duration: the run ends with SIGINT once both respawns are seen and the loop has run 2 s after the
@@ -656,7 +659,9 @@ def test_plant_exec_driver_in_place_of_plant_node(tmp_path):
     # With --record: a driver is not held, so the loop is -- observer and controller start once the
     # recorder listens to the driver, and the bag holds the loop's start.
     bag = tmp_path / "bag"
-    res = subprocess.run([*CARTPOLE, "launch", "--plant", f"exec:{driver}", "--duration", "3", "--summary",
+    # 5 s, as before the tiers: with 3 s the driver of one loaded run (load average ~13) had applied no
+    # command by the end.
+    res = subprocess.run([*CARTPOLE, "launch", "--plant", f"exec:{driver}", "--duration", "5", "--summary",
                           "--record", str(bag)], env=env, cwd=REPO, capture_output=True, text=True, timeout=180)
     text = res.stdout + res.stderr
     assert res.returncode == 0, text[-3000:]

@@ -41,8 +41,11 @@ class GraphClient:
     def __init__(self, env: Mapping[str, str], steps: Sequence[ReferenceStep] = (), log=print,
                  lockstep: bool = False, reference: float = 0.0, node_name_: str = "cartpole_launcher",
                  diagnostics: bool = False, resolve: Callable[[str], str] = lambda t: t,
-                 plant_node: str = "/plant_node"):
+                 plant_node: str = "/plant_node", reference_listener: str | None = None):
         self.env = env
+        # fully qualified name of the node that must hear the steps (the controller started here);
+        # None: any subscriber but this client's own
+        self.reference_listener = reference_listener
         self.resolve = resolve  # contract topic name -> the name in this run's namespace
         self.plant_node = plant_node  # fully qualified name of the node whose `paused` is set
         self.diagnostics = diagnostics  # follow /diagnostics: the nodes' matched-subscriber counts
@@ -165,7 +168,7 @@ class GraphClient:
                         param_future = param_client.call_async(self._param_message())
                     if param_future is not None and param_future.done():
                         self._param_result = self._param_outcome(param_future)
-                self._maybe_publish()
+                self._maybe_publish(node)
                 if not self.command_publishers:
                     self.command_publishers = node.count_publishers(self.resolve(topics.VOLTAGE_CMD))
                 if meas_sub is not None and self.true:
@@ -394,11 +397,29 @@ class GraphClient:
             return None
         return self.last_stamp - self.t0
 
-    def _maybe_publish(self) -> None:
+    def reference_heard(self, node) -> bool:
+        """Every subscription the graph shows on the reference topic is matched with this client's
+        publisher, the expected listener's among them (any other node's when none is named).
+
+        The matched count alone says nothing: it includes this client's own subscription (the
+        publisher matches it within the participant), so ``count == 0`` never held and a step due
+        before the controller's subscription had matched was published to no one and lost
+        (volatile QoS) -- seen as a cart that never moved to the step under load."""
+        topic = self.resolve(topics.REFERENCE)
+        own = (node.get_namespace().rstrip("/") + "/" + node.get_name())
+        names = [(i.node_namespace.rstrip("/") + "/" + i.node_name) for i in node.get_subscriptions_info_by_topic(topic)]
+        others = [n for n in names if n != own]
+        if self.reference_listener is not None and self.reference_listener not in others:
+            return False
+        if not others:
+            return False
+        return self._ref_pub.get_subscription_count() >= len(names)
+
+    def _maybe_publish(self, node) -> None:
         t = self.now()
         while self.steps and t is not None and t >= self.steps[0].at:
-            if self._ref_pub.get_subscription_count() == 0:
-                return  # nobody listens yet: keep it until the controller is matched
+            if not self.reference_heard(node):
+                return  # not heard yet: keep it until the listener is matched
             step = self.steps.pop(0)
             self._ref_pub.publish(self._Float64(data=float(step.value)))
             self.published.append((t, step.value))

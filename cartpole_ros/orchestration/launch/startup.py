@@ -94,10 +94,13 @@ class Startup:
             if self._want_client:
                 from cartpole_ros.orchestration.launch.client import GraphClient
 
+                # the steps wait for the controller started here (a stand-in's name is not known)
+                listener = (self.node_fqn("controller") if "controller" in self.nodes
+                            and "controller" not in self.options.commands else None)
                 self.client = GraphClient(self.env, self.options.reference_steps, log=self.log,
                                           lockstep=self.lockstep, reference=self._initial_reference(),
                                           diagnostics=self.record is not None, resolve=self.resolve,
-                                          plant_node=self.node_fqn("plant"))
+                                          plant_node=self.node_fqn("plant"), reference_listener=listener)
                 self.client.start()
                 if self.options.respawn:
                     self.client.prepare_triggers([f"{self.node_fqn(r)}/reset" for r in RESET_ORDER
