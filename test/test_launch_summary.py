@@ -48,3 +48,54 @@ def test_lockstep_has_no_latency_and_measurements_stand_in_for_a_missing_true_st
     s = summarize([], true, cmd, 0.0, "first sample", 0.0, {}, [], lockstep=True)
     assert "latency_ms" not in s  # simulated time: no transport delay to report
     assert s["source"] == "joint_states" and s["max_abs_theta_rad"] == np.max(np.abs(th))
+
+
+def test_the_loop_latency_is_the_plants_and_the_watchers_is_shown_apart():
+    """`latency_ms` of the launcher's summary is the plant's exit figure (command applied - sample stamp),
+    read from the line plant_diagnostics writes; the launcher's own receive-time figure is
+    `watcher_latency_ms`; samples.joint_states is the plant's sample count (issue 25: it said 1-2)."""
+    import io
+
+    from cartpole_ros.core.statistics import Stat
+    from cartpole_ros.orchestration.launch import Launcher
+    from cartpole_ros.orchestration.launch.summary import plant_figures_from_line
+
+    rng = np.random.default_rng(3)
+    values_us = rng.gamma(2.0, 400.0, 5000)
+    stat = Stat()
+    for v in values_us:
+        stat.add(float(v))
+    figures: dict = {}
+    # the two lines as the plant logs them (rclpy's prefix before the text)
+    plant_figures_from_line("[INFO] [1798.1] [plant_node]: real time, 45012 samples, plant time 90.020 s, "
+                            "45010 commands applied (0 saturated), rig cartpole_sim", figures)
+    plant_figures_from_line(f"[INFO] [1798.2] [plant_node]: sample -> command latency: {stat.summary('ms', 1e-3)}",
+                            figures)
+    assert figures["samples"] == 45012
+    lat = figures["latency_ms"]
+    # %.3g of the plant's own (1 %-binned) percentiles: within 1 % + rounding of numpy's
+    assert lat["n"] == 5000
+    assert lat["median"] == pytest.approx(np.percentile(values_us, 50) / 1e3, rel=0.02)
+    assert lat["p99"] == pytest.approx(np.percentile(values_us, 99) / 1e3, rel=0.02)
+    assert lat["max"] == pytest.approx(values_us.max() / 1e3, rel=0.005)
+
+    class Client:
+        def summary(self):
+            t, x, th, u, lat_s, true, cmd = _series()
+            return summarize(true, [], cmd, 1.0, "first command", 0.0, {"true_state": len(true), "joint_states": 2},
+                             [], lockstep=False)
+
+    launcher = Launcher(nodes=["plant"], commands={"plant": ["true"]}, output=io.StringIO())
+    launcher.client, launcher.plant_figures = Client(), figures
+    s = launcher.summary()
+    assert s["latency_ms"]["median"] == lat["median"] and s["latency_ms"]["source"].startswith("plant_node")
+    assert s["watcher_latency_ms"]["n"] == int((_series()[0] >= 1.0 - 1e-9).sum())
+    assert s["samples"]["joint_states"] == 45012
+    text = format_summary(s)
+    assert f"loop latency (at the plant: sample stamp -> command applied) median {lat['median']:.3f} ms" in text
+    assert "at the launcher's watcher" in text and "joint_states 45012" in text
+    # without the plant's figures (a driver of its own): the watcher's figure, said to be the watcher's
+    launcher.plant_figures = {}
+    s = launcher.summary()
+    assert s["latency_ms"]["source"].startswith("the launcher's watcher")
+    assert "sample stamp -> command received" in format_summary(s)

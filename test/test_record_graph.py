@@ -217,6 +217,55 @@ LAUNCH_S = [pytest.param(6.0, id="6s"), pytest.param(15.0, id="15s", marks=pytes
 MIN_SEEN = {6.0: 1000, 15.0: 5000}
 
 
+def _shm_maps(pid: int) -> int | None:
+    """Fast DDS shared-memory segments (``/dev/shm/fastrtps_*``) mapped by process ``pid``; None if gone."""
+    try:
+        with open(f"/proc/{pid}/maps") as f:
+            return sum(1 for line in f if "/dev/shm/fastrtps_" in line)
+    except OSError:
+        return None
+
+
+def _has_participant(pid: int) -> bool:
+    """Process ``pid`` runs Fast DDS threads (``dds.*``, made with its participant)."""
+    import psutil
+
+    try:
+        for t in psutil.Process(pid).threads():
+            with open(f"/proc/{pid}/task/{t.id}/comm") as f:
+                if f.read().startswith("dds."):
+                    return True
+    except (psutil.Error, OSError):
+        pass
+    return False
+
+
+def _look_for_shared_memory(launch, rec, shm: dict, duration: float) -> None:
+    """Once each process has its participant (Fast DDS threads running), the Fast DDS shared-memory
+    segments it has mapped, read from /proc: the launcher (its watcher), its recorder, the plant, and
+    the free-standing recorder."""
+    import psutil
+
+    deadline = time.monotonic() + 30 + duration
+    wanted = {"launcher": launch.pid, "free recorder": rec.pid}
+    while time.monotonic() < deadline and launch.poll() is None:
+        try:
+            for child in psutil.Process(launch.pid).children():
+                cmd = child.cmdline()
+                if "record" in cmd:
+                    wanted.setdefault("launch's recorder", child.pid)
+                elif any("plant_node" in a for a in cmd):
+                    wanted.setdefault("plant_node", child.pid)
+        except psutil.Error:
+            pass
+        for name, pid in wanted.items():
+            if name not in shm and _has_participant(pid):
+                shm[name] = _shm_maps(pid)
+        if len(shm) == 4:
+            return
+        time.sleep(0.1)
+
+
 @pytest.fixture(scope="module", params=LAUNCH_S)
 def recorded_launch(request, tmp_path_factory):
     """One real-time ``cartpole launch --duration D --summary --record BAG`` observed from outside, before
@@ -252,7 +301,12 @@ def recorded_launch(request, tmp_path_factory):
         t0 = time.monotonic()
         launch = start([*CARTPOLE, "launch", "--duration", f"{duration:g}", "--summary", "--record", str(bag)], env)
         procs.append(launch)
+        shm: dict = {}
+        looker = threading.Thread(target=_look_for_shared_memory, args=(launch, rec, shm, duration), daemon=True)
+        looker.start()
         out, _ = launch.communicate(timeout=60 + 2 * duration)
+        looker.join(timeout=10)
+        r["shm_maps"] = shm
         r["launch_s"] = time.monotonic() - t0
         assert launch.returncode == 0, _why(out)
         r["out"] = out
@@ -288,6 +342,16 @@ def replayed(recorded_launch: dict) -> dict:
     play_s = time.monotonic() - t0
     assert play.returncode == 0, play_out
     return {"play_out": play_out, "play_s": play_s, "after": _end_watcher(r["watcher"], r["seen_path"])}
+
+
+def test_project_participants_use_no_shared_memory(recorded_launch: dict) -> None:
+    """The launcher's watcher, its recorder and a free-standing `cartpole record` join the graph with
+    the nodes' transport (UDP on loopback): no Fast DDS shared-memory segment mapped, so no 333 ms
+    port check under their send lock when a CLI participant joins (docs/reliability.md).  With
+    rmw's own LOCALHOST set-up (CARTPOLE_DDS_TRANSPORT=rmw) they mapped 3 each, the plant 7."""
+    shm = recorded_launch["shm_maps"]
+    assert set(shm) == {"launcher", "free recorder", "launch's recorder", "plant_node"}, shm
+    assert all(n == 0 for n in shm.values()), shm
 
 
 def test_record_beside_launch(recorded_launch: dict) -> None:

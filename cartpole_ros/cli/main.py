@@ -83,6 +83,24 @@ def command_parser(argv: list[str]) -> argparse.ArgumentParser:
     return _parser(names, (first.command,))
 
 
+# The commands whose process joins the ROS graph itself (the launcher's watcher, the recorder,
+# the player, the viewer, the conformance probe, reset).  Their participants take the nodes'
+# transport -- UDP on loopback, no shared memory -- from the start of the process, before any
+# participant exists (Fast DDS reads its profiles file once per process): rmw's own LOCALHOST
+# set-up adds shared memory, whose port check can stall a participant's sends for 333 ms when
+# another participant joins (docs/reliability.md, "Stalls when participants join").
+GRAPH_COMMANDS = frozenset({"launch", "reset", "record", "play", "view", "conformance"})
+
+
+def _graph_transport() -> None:
+    import os
+
+    from cartpole_ros.ros import dds_transport
+
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # as each of these commands does
+    dds_transport.apply(os.environ)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
@@ -91,6 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     args = parser.parse_args(argv)
     try:
+        if args.command in GRAPH_COMMANDS:
+            _graph_transport()
         return int(args.func(args) or 0)
     except CartpoleError as exc:
         print(f"cartpole {args.command}: error: {exc}", file=sys.stderr)

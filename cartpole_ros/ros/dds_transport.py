@@ -63,14 +63,22 @@ def plan(environ: Mapping[str, str], profile_path: str | None) -> tuple[dict[str
 
 def apply(environ: MutableMapping[str, str]) -> str:
     """Apply :func:`plan` to ``environ`` (a node's ``os.environ``, before rclpy.init); returns the description."""
-    if environ.get(APPLIED_VAR):  # a child of a node process (or the node itself, twice)
-        return environ[APPLIED_VAR]
     try:
         from cartpole_ros.core.paths import config_path
 
         profile = str(config_path(PROFILE_FILE))
     except CartpoleError:
         profile = None
+    if environ.get(APPLIED_VAR):  # a child of a process that applied it (or this one, twice)
+        if environ.get(RANGE_VAR, "").strip().upper() != "LOCALHOST":
+            return environ[APPLIED_VAR]
+        # Applied, then the range set back to LOCALHOST by whoever built this environment (a
+        # child's env from os.environ plus the range): decide again, without our own profile
+        # left over -- LOCALHOST beside a profile file would give rmw's SHM transport back.
+        del environ[APPLIED_VAR]
+        for var in PROFILE_VARS:
+            if profile is not None and environ.get(var) == profile:
+                del environ[var]
     changes, desc = plan(environ, profile)
     environ.update(changes)
     environ[APPLIED_VAR] = desc

@@ -58,7 +58,11 @@ def ros_environment(env: "os._Environ[str] | dict[str, str] | None" = None) -> s
     env = os.environ if env is None else env
     env.setdefault(DISCOVERY_ENV, "LOCALHOST")
     domain = env.get(DOMAIN_ENV, "").strip() or "0 (unset)"
-    return f"{DOMAIN_ENV}={domain}, discovery {env[DISCOVERY_ENV]}"
+    discovery = env[DISCOVERY_ENV]
+    if env.get("CARTPOLE_DDS_TRANSPORT_APPLIED", "").startswith("UDP on loopback"):
+        # LOCALHOST as the nodes' loopback profile (ros/dds_transport.py): rmw sees SYSTEM_DEFAULT
+        discovery = "LOCALHOST (UDP on loopback, no shared memory)"
+    return f"{DOMAIN_ENV}={domain}, discovery {discovery}"
 
 
 class SignalSafeEvent:

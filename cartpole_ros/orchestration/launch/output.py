@@ -168,6 +168,7 @@ class RunLogs:
         self.file_errors: dict[str, str] = {}
         self.last_line: dict[str, str] = {}  # each process's last non-empty line (why it stopped, often)
         self._readers: list[threading.Thread] = []
+        self.watchers: list = []  # callables (name, text) seeing every line (the plant's summary figures)
 
     def _file(self, name: str):
         if self.directory is None or name in self.file_errors:
@@ -197,6 +198,8 @@ class RunLogs:
             self._to_file(name, text)
         if text.strip():
             self.last_line[name] = text.strip()
+        for watch in self.watchers:
+            watch(name, text)
         self.console.put(name, f"[{name}] {text}")
 
     def follow(self, name: str, stream) -> threading.Thread:

@@ -21,7 +21,7 @@ import signal
 import subprocess
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Iterable, Mapping, Sequence
 
 import psutil
 
@@ -129,18 +129,22 @@ def spawn(name: str, role: str, argv: Sequence[str], env: Mapping[str, str], ess
     return Child(name, role, list(argv), proc, essential=essential)
 
 
-def pinned_rig_nodes() -> dict[int, int]:
+def pinned_rig_nodes(exclude_parents: Iterable[int] = ()) -> dict[int, int]:
     """{CPU: number of processes started by a cartpole launcher (:data:`PARENT_PID_ENV` in their
-    environment: the loop nodes of other graphs on this machine) that are pinned to that one CPU}.
+    environment: the loop nodes of other graphs on this machine) that are pinned to that one CPU},
+    leaving out those of this launcher and of the launchers ``exclude_parents`` (counted from
+    their CPU claims instead, cpu_claims.py).
 
     Reads every process this user may read (its environment); others are not counted."""
     counts: dict[int, int] = {}
     me = os.getpid()
+    skip = {str(me), *(str(pid) for pid in exclude_parents)}
     for p in psutil.process_iter():
         if p.pid == me:
             continue
         try:
-            if PARENT_PID_ENV not in p.environ():
+            parent = p.environ().get(PARENT_PID_ENV)
+            if parent is None or parent in skip:
                 continue
             cpus = p.cpu_affinity()
         except psutil.Error:

@@ -19,15 +19,16 @@ follows the thread that forked).
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Self
 
-from cartpole_ros.orchestration.launch import recording
+from cartpole_ros.orchestration.launch import cpu_claims, recording
 from cartpole_ros.orchestration.launch.config import ExtraProcess
-from cartpole_ros.orchestration.launch.options import NODES, LaunchError, cpus_text
+from cartpole_ros.orchestration.launch.options import NODES, LaunchError, auto_cpus, cpus_text
 from cartpole_ros.orchestration.launch.params import node_parameter
-from cartpole_ros.orchestration.launch.processes import Child, spawn
+from cartpole_ros.orchestration.launch.processes import Child, pinned_rig_nodes, spawn
 from cartpole_ros.orchestration.launch.recovery import RESET_ORDER
 
 STANDBY_ENV = "CARTPOLE_STANDBY"  # nodes/common.py: stand by until "go" on stdin
@@ -81,7 +82,14 @@ class Startup:
             self._stop_at = time.time() + self.duration + slack
         self._refuse_second_graph()  # before anything is made: a refused launch leaves nothing behind
         self._open_logs()
+        if self.logs is not None and "plant" in self.nodes and "plant" not in self.options.commands:
+            from cartpole_ros.orchestration.launch.summary import plant_figures_from_line
+
+            plant_process = self.process_name("plant")
+            self.logs.watchers.append(lambda name, text: plant_figures_from_line(text, self.plant_figures)
+                                      if name == plant_process else None)
         try:
+            self._claim_cpus()
             for extra in self.options.extra:
                 if extra.ready_file:
                     Path(extra.ready_file).unlink(missing_ok=True)
@@ -117,6 +125,32 @@ class Startup:
             raise
         self._started_at = time.monotonic()
         return self
+
+    def _claim_cpus(self) -> None:
+        """The node CPUs, chosen (``auto``) or given, claimed against launchers starting now (cpu_claims.py)."""
+        opts = self.options
+        if opts.cpus is None:
+            return
+        auto = isinstance(opts.cpu_affinity, str) and opts.cpu_affinity.strip().lower() == "auto"
+        given = set(opts.cpus)
+        rate = opts.loop_rate_hz()
+
+        def choose(occupied: dict[int, int]) -> set[int]:
+            return auto_cpus(rate, occupied=occupied) if auto else given
+
+        label = f"namespace {opts.namespace or '/'}, ROS_DOMAIN_ID {self.env.get('ROS_DOMAIN_ID', '0') or '0'}"
+        pinned = sum(1 for role in self.nodes if role in NODES)
+        cpus, self._cpu_claim, sharing, problem = cpu_claims.claim_cpus(choose, pinned, label, pinned_rig_nodes)
+        if problem:
+            self.log(problem)
+        opts.cpus = cpus
+        if sharing:
+            allowed = os.sched_getaffinity(0)
+            why = ("the only CPU this process may use" if len(allowed) == 1 else
+                   "given by --cpu-affinity" if not auto else
+                   "above 500 Hz the graph takes every CPU" if len(cpus) > 1 else "every CPU has another graph")
+            others = "; ".join(f"launcher pid {g.pid}, {g.label}, CPU {cpus_text(g.cpus)}" for g in sharing)
+            self.log(f"CPU {cpus_text(cpus)} shared with {len(sharing)} other graph(s) ({others}): {why}")
 
     def _start_nodes(self) -> None:
         """The loop nodes, in the order the run needs (the module docstring says which)."""

@@ -4,7 +4,25 @@ graph client collected; plain numpy, no rclpy."""
 from __future__ import annotations
 
 import math
+import re
 from typing import Mapping, Sequence
+
+_PLANT_LATENCY = re.compile(r"sample -> command latency: p50 ([\d.e+-]+) ms, p99 ([\d.e+-]+) ms, "
+                            r"max ([\d.e+-]+) ms \(n (\d+)\)")
+_PLANT_SAMPLES = re.compile(r"(?:real time|lockstep), (\d+) samples, ")
+
+
+def plant_figures_from_line(text: str, figures: dict) -> None:
+    """Take the plant's exit-summary figures from one of its log lines into ``figures``
+    (``latency_ms``: median/p99/max/n; ``samples``), as plant_diagnostics.summary_lines words them."""
+    m = _PLANT_LATENCY.search(text)
+    if m:
+        figures["latency_ms"] = {"median": float(m.group(1)), "p99": float(m.group(2)),
+                                 "max": float(m.group(3)), "n": int(m.group(4))}
+        return
+    m = _PLANT_SAMPLES.search(text)
+    if m:
+        figures["samples"] = int(m.group(1))
 
 
 def summarize(true: Sequence[tuple[float, float, float]], meas: Sequence[tuple[float, float, float]],
@@ -59,10 +77,14 @@ def format_summary(s: Mapping) -> str:
         lines.append(f"max |u| {s['max_abs_u_v']:.2f} V")
     if "latency_ms" in s:
         lat = s["latency_ms"]
-        lines.append(f"loop latency (sample stamp -> command received) median {lat['median']:.3f} ms, "
+        where = ("at the plant: sample stamp -> command applied" if str(lat.get("source", "")).startswith("plant")
+                 else "sample stamp -> command received")
+        lines.append(f"loop latency ({where}) median {lat['median']:.3f} ms, "
                      f"p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms over {lat['n']} commands")
+    watcher = s.get("watcher_latency_ms")
+    if watcher is not None and watcher is not s.get("latency_ms") and watcher != s.get("latency_ms"):
+        lines.append(f"  at the launcher's watcher (its own receive delay included): median {watcher['median']:.3f} ms, "
+                     f"p99 {watcher['p99']:.3f} ms, max {watcher['max']:.3f} ms")
     seen = dict(s.get("samples", {}))
-    if seen.get("true_state"):
-        seen.pop("joint_states", None)  # followed only until true_state showed up
     lines.append("messages seen: " + ", ".join(f"{k} {v}" for k, v in seen.items() if v))
     return "\n".join(lines)

@@ -201,4 +201,6 @@ class Supervision:
                 child.reader.join(timeout=2.0)
         if self.record is not None and not self._record_finished:
             self._finish_recording()
+        if self._cpu_claim is not None:
+            self._cpu_claim.release()
         return clean

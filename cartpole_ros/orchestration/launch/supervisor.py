@@ -114,6 +114,8 @@ class Launcher(Startup, RecordRun, Supervision, Respawning):
         self.exit_status: int | None = None
         self.logs: RunLogs | None = None
         self.log_dir: Path | None = None
+        self._cpu_claim = None  # cpu_claims.Claim of the node CPUs, from start() to stop()
+        self.plant_figures: dict = {}  # from the plant's exit summary (summary.plant_figures_from_line)
 
     # -- command lines (argv module) -----------------------------------------
     def resolve(self, topic: str) -> str:
@@ -195,7 +197,27 @@ class Launcher(Startup, RecordRun, Supervision, Respawning):
         return {c.name: c.pid for c in self.children}
 
     def summary(self) -> dict | None:
-        return None if self.client is None else self.client.summary()
+        """The client's summary, with the loop's own figures where the plant said them.
+
+        ``latency_ms`` is the plant's (sample stamp -> command applied, its exit summary): the
+        watcher's figure (``watcher_latency_ms``) adds the launcher's own receive delay -- a stall
+        of the launcher's participant would show as a loop latency.  ``samples.joint_states`` is
+        the plant's sample count (one message each): the watcher stops following joint_states
+        once true_state shows up."""
+        if self.client is None:
+            return None
+        out = self.client.summary()
+        watcher = out.pop("latency_ms", None)
+        if watcher is not None:
+            out["watcher_latency_ms"] = {**watcher, "source": "the launcher's watcher (its receive time - stamp)"}
+        plant = self.plant_figures
+        if "latency_ms" in plant:
+            out["latency_ms"] = {**plant["latency_ms"], "source": "plant_node (command applied - sample stamp)"}
+        elif watcher is not None:
+            out["latency_ms"] = out["watcher_latency_ms"]
+        if "samples" in plant:
+            out.setdefault("samples", {})["joint_states"] = plant["samples"]
+        return out
 
 
 def launch(**kwargs) -> int:

@@ -92,6 +92,7 @@ class NodeMixin:
         if problem:
             raise CartpoleError(problem)
         self._warn_unknown_overrides(defaults)
+        self.add_pre_set_parameters_callback(self._empty_arrays_as_declared)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._post_set_parameters)
         self._throttle: dict[str, float] = {}
@@ -114,6 +115,26 @@ class NodeMixin:
 
     def apply_parameters(self, changed: set) -> None:
         """Take accepted new values into use (they are already in ``self.params``)."""
+
+    def _empty_arrays_as_declared(self, parameters):
+        """An empty array of any type, for a ``double[]`` parameter, as an empty double array.
+
+        ``ros2 param dump`` writes ``reference_schedule: []``; ``ros2 param load`` reads that back
+        as an empty BOOL_ARRAY (YAML's ``[]`` has no element type), which rclpy's type check would
+        refuse ("expected 'Type.DOUBLE_ARRAY' got 'Type.BOOL_ARRAY'"): the dump must round-trip.
+        A non-empty array of another type is left alone, to be refused by name."""
+        from rclpy.parameter import Parameter as RclParameter
+
+        empty_types = (RclParameter.Type.BOOL_ARRAY, RclParameter.Type.INTEGER_ARRAY,
+                       RclParameter.Type.STRING_ARRAY, RclParameter.Type.BYTE_ARRAY)
+        out = []
+        for p in parameters:
+            spec = self._specs.get(p.name)
+            if (spec is not None and spec.type == "double[]" and not spec.dynamic and p.type_ in empty_types
+                    and len(p.value) == 0):
+                p = RclParameter(p.name, RclParameter.Type.DOUBLE_ARRAY, [])
+            out.append(p)
+        return out
 
     def _on_set_parameters(self, parameters):
         from rcl_interfaces.msg import SetParametersResult
