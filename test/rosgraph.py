@@ -64,6 +64,10 @@ def ros_env(domain_id: int, **extra: str) -> dict:
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["PYTHONUNBUFFERED"] = "1"
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    # Every graph of the suite has a fresh domain: the launcher's look for a graph already running
+    # there (3.5 s of discovery when there is none) is cut to 0.5 s.  The refusal itself is tested
+    # with the default wait (test_supervision.py::test_second_graph_refused_and_a_namespace_beside_it).
+    env["CARTPOLE_GRAPH_CHECK_WAIT_S"] = "0.5"
     env.update(extra)
     return env
 

@@ -606,8 +606,10 @@ def test_second_graph_refused_and_a_namespace_beside_it(tmp_path):
     out = Output(first)
     try:
         wait_until(lambda: out.has(LOOP_CLOSED), 90, what="the first graph's loop")
-        second = subprocess.run([*CARTPOLE, "launch", "--duration", "5"], env=env, cwd=REPO, capture_output=True,
-                                text=True, timeout=120)
+        # with the launcher's default wait for discovery (3.5 s), not the suite's short one
+        default_wait = {k: v for k, v in env.items() if k != "CARTPOLE_GRAPH_CHECK_WAIT_S"}
+        second = subprocess.run([*CARTPOLE, "launch", "--duration", "5"], env=default_wait, cwd=REPO,
+                                capture_output=True, text=True, timeout=120)
         print(second.stdout.strip().splitlines()[-1:], second.stderr.strip())
         assert second.returncode == 2
         assert second.stderr.strip().splitlines() == [second.stderr.strip()]  # one line

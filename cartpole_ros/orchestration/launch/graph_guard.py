@@ -24,6 +24,23 @@ DISCOVERY_RANGE_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 # participant announcement period), and with 1.5 s a second launch was not refused; a graph
 # found later than this is still reported, by the nodes themselves (duplicate publisher = ERROR).
 GRAPH_CHECK_WAIT_S = 3.5
+# A shorter wait where the caller knows the domain is its own (the test suite: a fresh ROS_DOMAIN_ID
+# per graph, where every launch would otherwise spend 3.5 s looking for nobody).
+WAIT_ENV = "CARTPOLE_GRAPH_CHECK_WAIT_S"
+
+
+def check_wait_s(env: Mapping[str, str]) -> float:
+    """The check's wait (s): :data:`GRAPH_CHECK_WAIT_S`, or ``$CARTPOLE_GRAPH_CHECK_WAIT_S`` (>= 0)."""
+    text = env.get(WAIT_ENV, "").strip()
+    if not text:
+        return GRAPH_CHECK_WAIT_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value >= 0 and value < 1e6):
+        raise LaunchError(f"{WAIT_ENV}={text!r}: must be a number of seconds >= 0")
+    return value
 # The topics only one node of a rig publishes, by the node that publishes them: the check for a
 # graph already running looks at the topics of the nodes started here only, so that
 # `--nodes observer,controller` beside a plant started elsewhere (the rig's computer) is allowed.
@@ -74,7 +91,7 @@ def refuse_second_graph(nodes: Iterable[str], namespace: str, env: Mapping[str, 
     domain_id = int(domain) if domain.isdigit() else 0
     with discovery_range(env[DISCOVERY_RANGE_ENV]):
         found = graph_check.existing_publishers(namespace or "/", topic_names=owned_topics(nodes),
-                                                wait_s=GRAPH_CHECK_WAIT_S, domain_id=domain_id)
+                                                wait_s=check_wait_s(env), domain_id=domain_id)
     line = graph_check.conflict_line(found, namespace or "/", domain_id=domain_id)
     if line:
         raise LaunchError(line)
