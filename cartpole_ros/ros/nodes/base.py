@@ -202,12 +202,17 @@ class NodeMixin:
         /rig2/cartpole/...).  Only this node should publish it: a second publisher on the same
         resolved name (a second rig's node on this domain and namespace, a stray tool) is an
         ERROR on /diagnostics naming both nodes (:meth:`_other_publishers`)."""
+        from rclpy.event_handler import PublisherEventCallbacks
         from rclpy.qos_overriding_options import QoSOverridingOptions
 
         from cartpole_ros.ros import topics
 
+        # A subscriber matched or gone: /diagnostics says so now, not at the next 1 Hz status --
+        # the launcher starts a recorded run once every publisher reports the recorder matched
+        # (that wait was ~1 s of every recorded start).
         pub = self.create_publisher(msg_type, topics.relative(topic), topics.qos_profile(),
-                                    qos_overriding_options=QoSOverridingOptions.with_default_policies())
+                                    qos_overriding_options=QoSOverridingOptions.with_default_policies(),
+                                    event_callbacks=PublisherEventCallbacks(matched=self._on_loop_matched))
         self.__dict__.setdefault("_loop_pubs", []).append((pub.topic_name, pub))
         return pub
 
@@ -306,12 +311,24 @@ class NodeMixin:
     def diagnostics_stamp_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def _publish_diagnostics(self) -> None:
+    def _on_loop_matched(self, _info) -> None:
+        if getattr(self, "_diag_pub", None) is not None:
+            self._publish_diagnostics(refresh=True)
+
+    def _publish_diagnostics(self, refresh: bool = False) -> None:
+        """The node's status on /diagnostics: every second, and (``refresh``) when a loop publisher's
+        subscribers change -- then the last status again with the new subscriber counts (the
+        one-second windows are not cut short)."""
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
         from cartpole_ros.ros import topics
 
-        level, message, values = self.diagnostic_status()
+        last = self.__dict__.get("_last_status")
+        if refresh and last is not None:
+            level, message, values = last
+        else:
+            level, message, values = self.diagnostic_status()
+            self._last_status = (level, message, values)
         # Matched subscribers of each loop publisher (a recorder / test can wait for its own match).
         values = list(values) + [(f"subscribers {t}", pub.get_subscription_count())
                                  for t, pub in self.__dict__.get("_loop_pubs", [])]
@@ -329,7 +346,7 @@ class NodeMixin:
                 message = f"{message}; {line}"
             if self.throttled(f"dup-pub {topic}", 10.0):
                 self.get_logger().error(line)
-        for line in self.refusal_lines_owed():
+        for line in ([] if refresh else self.refusal_lines_owed()):
             self.get_logger().warning(line)
         msg = DiagnosticArray()
         msg.header.stamp = topics.time_msg(self.diagnostics_stamp_ns())
