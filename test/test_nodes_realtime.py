@@ -50,8 +50,15 @@ def rt(tmp_path_factory):
     (SCHED_FIFO 50 where permitted) and all three pinned to one CPU; the probe (normal priority, as any
     outside tool) on the other CPUs, so the real-time nodes cannot starve it."""
     tmp = tmp_path_factory.mktemp("realtime")
+    from cartpole_ros.orchestration.launch.options import auto_cpu
+    from cartpole_ros.orchestration.launch.processes import pinned_rig_nodes
+
     cpus = sorted(os.sched_getaffinity(0))
-    loop_cpu, tools_cpus = {cpus[0]}, set(cpus[1:]) or {cpus[0]}
+    # The loop's CPU by the launcher's rule: the one with the fewest other graphs' nodes (beside a running
+    # `cartpole launch` on CPU 0, CPU 0 for these nodes too made two 500 Hz loops share it: 57 stale
+    # commands refused and a loop that did not close in 5 s, issue 25).
+    loop = auto_cpu(cpus, pinned_rig_nodes())
+    loop_cpu, tools_cpus = {loop}, (set(cpus) - {loop}) or {loop}
     with graph(tmp) as g, probe(g.domain, record=RECORDED, depth=20000) as p:
         old_masks = _pin_this_process(tools_cpus)
         # A best-effort sensor-data subscriber (what rviz / plotting tools use) must match too.
