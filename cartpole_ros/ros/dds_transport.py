@@ -57,8 +57,16 @@ def plan(environ: Mapping[str, str], profile_path: str | None) -> tuple[dict[str
         return {}, f"rmw default transports ({RANGE_VAR}={environ.get(RANGE_VAR, '') or 'unset'})"
     if profile_path is None:
         return {}, f"rmw default transports (config/{PROFILE_FILE} not found)"
-    desc = f"UDP on loopback only, no shared memory (config/{PROFILE_FILE}; {RANGE_VAR}=LOCALHOST)"
+    desc = f"{LOOPBACK_DESC_START} only, no shared memory (config/{PROFILE_FILE}; {RANGE_VAR}=LOCALHOST)"
     return {"FASTRTPS_DEFAULT_PROFILES_FILE": profile_path, RANGE_VAR: "SYSTEM_DEFAULT", APPLIED_VAR: desc}, desc
+
+
+LOOPBACK_DESC_START = "UDP on loopback"  # the description :func:`plan` gives the loopback profile
+
+
+def loopback_applied(environ: Mapping[str, str]) -> bool:
+    """This environment has the loopback profile applied (rmw sees SYSTEM_DEFAULT: the reach is LOCALHOST's)."""
+    return environ.get(APPLIED_VAR, "").startswith(LOOPBACK_DESC_START)
 
 
 def apply(environ: MutableMapping[str, str]) -> str:

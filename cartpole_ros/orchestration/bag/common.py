@@ -59,7 +59,9 @@ def ros_environment(env: "os._Environ[str] | dict[str, str] | None" = None) -> s
     env.setdefault(DISCOVERY_ENV, "LOCALHOST")
     domain = env.get(DOMAIN_ENV, "").strip() or "0 (unset)"
     discovery = env[DISCOVERY_ENV]
-    if env.get("CARTPOLE_DDS_TRANSPORT_APPLIED", "").startswith("UDP on loopback"):
+    from cartpole_ros.ros.dds_transport import loopback_applied
+
+    if loopback_applied(env):
         # LOCALHOST as the nodes' loopback profile (ros/dds_transport.py): rmw sees SYSTEM_DEFAULT
         discovery = "LOCALHOST (UDP on loopback, no shared memory)"
     return f"{DOMAIN_ENV}={domain}, discovery {discovery}"

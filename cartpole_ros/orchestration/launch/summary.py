@@ -82,7 +82,7 @@ def format_summary(s: Mapping) -> str:
         lines.append(f"loop latency ({where}) median {lat['median']:.3f} ms, "
                      f"p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms over {lat['n']} commands")
     watcher = s.get("watcher_latency_ms")
-    if watcher is not None and watcher is not s.get("latency_ms") and watcher != s.get("latency_ms"):
+    if watcher is not None and watcher != s.get("latency_ms"):  # the same figure when the plant gave none
         lines.append(f"  at the launcher's watcher (its own receive delay included): median {watcher['median']:.3f} ms, "
                      f"p99 {watcher['p99']:.3f} ms, max {watcher['max']:.3f} ms")
     seen = dict(s.get("samples", {}))
