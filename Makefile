@@ -1,6 +1,6 @@
 # cartpole_ros: set up the venv, run the demo, run the tests.
 #   make demo   - sets everything up and runs the main job
-#   make test   - sets everything up and runs the tests (PYTEST_ARGS="-k foo" to filter)
+#   make test   - sets everything up and runs the tests (PYTEST_ARGS="-k foo" to filter; PYTEST_WORKERS=1 serial)
 #   make soak   - the soak tier: the long and repeated real-time runs (docs/testing.md)
 #   make setup  - only the set-up (idempotent; re-runs pip when requirements.txt or setup.py change)
 #   make clean  - remove build artefacts;  make distclean - also remove .venv
@@ -16,6 +16,12 @@ STAMP := $(VENV)/.stamp
 JS_DIR := test/js
 JS_STAMP := $(JS_DIR)/node_modules/.stamp
 PYTEST_ARGS ?=
+# `make test` runs its tests in this many pytest-xdist worker processes (docs/testing.md: two on a 2-core
+# machine; each real-time check tolerates the other worker's test beside it), then the few marked `alone`
+# (not yet robust beside another running graph: issue 25) one at a time.  `make soak` runs one at a time.
+PYTEST_WORKERS ?= 2
+# the files holding `alone` tests: the second run collects only these (all 70 files take ~7 s to collect)
+ALONE_FILES = $(shell grep -l '^@pytest.mark.alone' test/test_*.py)
 # The main job run by `make demo`; switch to e.g. `$(VENV)/bin/cartpole launch ...` later.
 DEMO_CMD ?= $(VENV)/bin/cartpole launch --duration 12 --reference-step 0.5@3 --summary
 
@@ -56,7 +62,9 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	@touch $@
 
 test: setup
-	$(VPY) -m pytest -q test $(PYTEST_ARGS)
+	$(VPY) -m pytest -q -n $(PYTEST_WORKERS) -m "not soak and not alone" test $(PYTEST_ARGS)
+	@# exit status 5: a PYTEST_ARGS filter left none of the `alone` tests
+	$(VPY) -m pytest -q -m "alone and not soak" $(or $(ALONE_FILES),test) $(PYTEST_ARGS) || [ $$? -eq 5 ]
 
 soak: setup
 	$(VPY) -m pytest -q -m soak test $(PYTEST_ARGS)

@@ -121,11 +121,13 @@ def pytest_runtest_makereport(item, call):
         report.sections.append(("VM steal", f"the hypervisor took {stolen:.0f} ms of CPU (both CPUs summed) "
                                             f"from this machine since {item.nodeid} started"))
     if report.when == "teardown" and stolen > STEAL_NOTE_MS:
-        _STOLEN.append((item.nodeid, stolen))
+        # carried by the report: under pytest-xdist it is made in a worker and summed up in the controller
+        report.user_properties.append(("vm_steal_ms", stolen))
 
 
 # Seconds spent per test file (setup, call and teardown of its tests: module fixtures included), for the
-# summary: the suite's time is a figure the project tracks (issue 24; docs/testing.md).
+# summary: the suite's time is a figure the project tracks (issue 24; docs/testing.md).  Under pytest-xdist
+# (`make test`: two workers) the files' seconds add up to more than the run's wall time.
 _FILE_SECONDS: dict[str, float] = {}
 FILE_SECONDS_SHOWN = 3.0  # files that took less are summed in one line
 
@@ -133,6 +135,7 @@ FILE_SECONDS_SHOWN = 3.0  # files that took less are summed in one line
 def pytest_runtest_logreport(report):
     path = report.nodeid.split("::", 1)[0]
     _FILE_SECONDS[path] = _FILE_SECONDS.get(path, 0.0) + report.duration
+    _STOLEN.extend((report.nodeid, value) for key, value in report.user_properties if key == "vm_steal_ms")
 
 
 def _file_seconds_section(terminalreporter) -> None:

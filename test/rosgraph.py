@@ -34,10 +34,22 @@ DOMAIN_IDS = [d for lo, hi in _DOMAIN_BLOCKS for d in range(lo, hi + 1)]
 _next_domain = None
 
 
+def worker_domain_ids() -> list[int]:
+    """The domain ids this pytest process may use: all of them, or under ``pytest -n N`` (pytest-xdist,
+    ``make test``) worker k's own share of them, so that two workers never meet on one domain."""
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1)
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    index = int(worker[2:]) if worker.startswith("gw") and worker[2:].isdigit() else 0
+    if count <= 1:
+        return DOMAIN_IDS
+    share = len(DOMAIN_IDS) // count
+    return DOMAIN_IDS[index * share:(index + 1) * share]
+
+
 def unique_domain_id() -> int:
     """A domain id for one graph; override the base with CARTPOLE_TEST_DOMAIN."""
     global _next_domain
-    ids = DOMAIN_IDS
+    ids = worker_domain_ids()
     if _next_domain is None:
         base = os.environ.get("CARTPOLE_TEST_DOMAIN")
         _next_domain = ids.index(int(base)) if base and int(base) in ids else os.getpid() % len(ids)

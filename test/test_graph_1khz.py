@@ -53,7 +53,12 @@ def _series(bag: Path, topic: str):
     return np.asarray(stamps, dtype=np.int64)[order], np.asarray(pos, dtype=float)[order]
 
 
+@pytest.mark.alone
 def test_real_time_graph_at_1khz_holds_the_pendulum(tmp_path):
+    """Load: passed beside two CPU-bound processes.  Marked ``alone`` (issue 25, open): above 500 Hz the
+    launcher gives the graph every allowed CPU (the three nodes need 92 % of one at 1 kHz), so the CPU
+    claims cannot keep it apart from another graph; beside the other pytest-xdist worker's real-time graph
+    its plant sampled 2578 times in 5.38 s (479 Hz; 2026-12-24): `make test` runs it after the others."""
     bag = tmp_path / "bag"
     env = ros_env(unique_domain_id(), XDG_CACHE_HOME=str(tmp_path / "cache"))
     proc = start([sys.executable, "-m", "cartpole_ros.cli.main", "launch", "--rate", "1000", "--duration", str(DURATION_S),

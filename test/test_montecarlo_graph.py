@@ -120,7 +120,8 @@ def test_cli_graph_path_worst_cases(tmp_path: Path) -> None:
 
 
 def test_consecutive_domain_ids_skip_the_end_of_a_block(monkeypatch) -> None:
-    # The pid-drawn counter at 101, the last valid id: unique_domain_id() twice gives 101 then 1.
-    monkeypatch.setattr(rosgraph, "_next_domain", rosgraph.DOMAIN_IDS.index(101))
+    # The pid-drawn counter at the last id this process may use (101, the last valid id, when pytest runs
+    # alone; its share's last under pytest-xdist): unique_domain_id() twice gives that id, then the first.
+    monkeypatch.setattr(rosgraph, "_next_domain", len(rosgraph.worker_domain_ids()) - 1)
     ids = consecutive_domain_ids(2)
     assert ids[1] == ids[0] + 1 and ids[1] <= 101, ids

@@ -19,6 +19,7 @@ was sized for.
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import re
@@ -361,24 +362,31 @@ def _recover_and_read(bag: Path, env) -> list:
     return theta_series(bag)
 
 
+# Seconds the loop runs on after the recorder's death is reported, before the test ends the run with SIGINT.
+LOOP_AFTER_RECORDER_S = 2.0
+
+
 def test_kill9_of_the_recorder_keeps_the_loop(tmp_path):
-    """Load: passed alone and beside two CPU-bound processes with other tests beside (load average
-    ~11); in two of four such runs it failed: the recording had not started after the 90 s wait below,
-    and (once) the pendulum fell (538 commands refused as stale)."""
+    """Load: passed alone, beside two CPU-bound processes and beside the other pytest-xdist worker.
+
+    The run has no --duration: the kill comes once the first checkpoint put loop data into the bag's file
+    (64 KiB, ~0.3 s of the loop), and the test ends the run with SIGINT LOOP_AFTER_RECORDER_S after the
+    launcher said the recorder is gone, however long the start took under load (a fixed 10 s run once met
+    a recorder already being stopped).  That the loop ran on is the plant's own sample count, against what
+    the bag holds."""
     env = ros_env(unique_domain_id(), ROS_LOG_DIR=str(tmp_path / "logs"))
     bag = tmp_path / "bag"
-    # 10 s, as before the tiers: the kill comes once 512 KiB are flushed (~2 s of the loop on a quiet
-    # machine), the loop then runs on to the end.  With 6 s, under load (other graphs beside) the flush
-    # came after the duration: the kill met a recorder being stopped ("not closed cleanly").
-    proc = launch(["--duration", "10", "--record", str(bag), "--summary"], env)
+    proc = launch(["--record", str(bag), "--summary", "--json"], env)
     out = Output(proc)
     try:
         wait_until(lambda: out.has("plant released"), 90, what="the recording to start")
-        # recording for a while: 512 KiB flushed into the bag's file (~4500 messages, ~900 samples)
-        wait_until(lambda: sum(f.stat().st_size for f in bag.glob("*.mcap")) > 512 << 10, 60,
-                   what="512 KiB flushed into the bag")
+        wait_until(lambda: sum(f.stat().st_size for f in bag.glob("*.mcap")) > 64 << 10, 60,
+                   what="64 KiB flushed into the bag")
         rec = out.pids()["recorder"][0]
         os.kill(rec, signal.SIGKILL)
+        wait_until(lambda: out.has("[launch] recorder exited"), 30, what="the launcher to see the recorder gone")
+        time.sleep(LOOP_AFTER_RECORDER_S)  # the loop runs on, nobody recording: the condition tested
+        os.kill(proc.pid, signal.SIGINT)
         status = proc.wait(timeout=120)
         out.join()
     finally:
@@ -387,13 +395,14 @@ def test_kill9_of_the_recorder_keeps_the_loop(tmp_path):
     assert status == 1, text[-3000:]
     said = [line for line in out.lines if line.startswith("[launch] recorder exited")]
     assert said == ["[launch] recorder exited with status -9 (SIGKILL): the recording stops here; "
-                    "the loop keeps running (this run will end incomplete)"], text[-3000:]
-    assert "[launch] duration 10 s reached: stopping the nodes" in text
+                    "the loop keeps running (this run will end incomplete)"], (said, text[-3000:])
     assert "run incomplete: recorder exited with status -9 (SIGKILL)" in text
-    m = re.search(r"max \|theta\| ([\d.]+) rad", text)
-    assert m and float(m.group(1)) < HELD_UP_RAD, text[-2000:]  # held for the whole 10 s
+    summary = json.loads([line for line in out.lines if line.startswith("{")][-1])
+    assert summary["max_abs_theta_rad"] < HELD_UP_RAD, text[-2000:]  # held for the whole run
     series = _recover_and_read(bag, env)
-    assert len(series) > 500, len(series)  # what was flushed before the kill
+    assert len(series) > 100, len(series)  # what was flushed before the kill
+    # the plant sampled on after the kill: at least 90 % of LOOP_AFTER_RECORDER_S at 500 Hz beyond the bag
+    assert summary["samples"]["joint_states"] > len(series) + 0.9 * 500 * LOOP_AFTER_RECORDER_S, summary["samples"]
 
 
 def _mount_tmpfs(path: Path, size: str) -> bool:
@@ -487,10 +496,16 @@ def held_again_after(series, died: float, hold_s: float = 1.0, tol: float = 0.1,
     return None
 
 
+@pytest.mark.alone
 def test_respawn_controller_and_observer(tmp_path):
     """Load: held again 0.4 s after each kill alone; passed beside two CPU-bound processes with other tests
     beside (load average ~12), and in two of four such runs it failed: the controller's standby had not
-    closed the loop again after 30 s, and the loop had not commanded 1000 samples in 60 s."""
+    closed the loop again after 30 s, and the loop had not commanded 1000 samples in 60 s.
+
+    Marked ``alone`` (issue 25, open): beside another running graph (`cartpole launch` on another domain)
+    it failed 2 of 3 runs (the launcher's "loop closed again" not within 30 s); in the third and in three
+    runs by hand its "loop closed again" figure was 0.31-3.78 s after a kill, 4 of 9 kills over 2 s
+    (2026-12-24): `make test` runs it after the others, never beside the other worker's graph."""
     env = ros_env(unique_domain_id(), ROS_LOG_DIR=str(tmp_path / "logs"))
     bag = tmp_path / "bag"
     # No --duration: the run ends with SIGINT once both respawns are seen and the loop has run 2 s after the
