@@ -138,10 +138,11 @@ def test_dead_node_stops_the_rest_nonzero(standin):
 def test_node_ignoring_sigint_is_killed_after_grace(standin):
     # duration: longer than a stand-in's Python start-up on a loaded machine (a SIGINT before its
     # handler is a KeyboardInterrupt, not what is tested here)
-    launcher, out = _launcher(standin, {"plant": "ok", "controller": "ignore"}, duration=2.0, grace=0.5)
+    # grace 1.5 s: the "ok" stand-in must be gone within it (0.5 s is tight beside the other xdist worker)
+    launcher, out = _launcher(standin, {"plant": "ok", "controller": "ignore"}, duration=2.0, grace=1.5)
     t = time.monotonic()
     assert launcher.run() == 1  # not a clean exit
-    assert time.monotonic() - t < 6.0
+    assert time.monotonic() - t < 12.0  # 2 s + a grace a step, not a hang
     text = out.getvalue()
     assert "controller_node did not exit after SIGINT: sending SIGTERM" in text
     assert "controller_node did not exit after SIGTERM: sending SIGKILL" in text
@@ -152,7 +153,7 @@ def test_a_process_that_will_not_stop_says_where_it_is_stuck_before_it_is_killed
     """Before the SIGKILL the launcher logs each thread's state and kernel wait (read from /proc,
     from outside) and, for a process that registered faulthandler on SIGUSR1 (the recorder does),
     its Python stacks: the stand-in's are those of a read of a pipe nobody writes."""
-    launcher, out = _launcher(standin, {"plant": "ok", "controller": "stuck"}, duration=2.0, grace=0.5)
+    launcher, out = _launcher(standin, {"plant": "ok", "controller": "stuck"}, duration=2.0, grace=1.5)
     assert launcher.run() == 1
     text = out.getvalue()
     pid = launcher.pids["controller_node"]

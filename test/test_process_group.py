@@ -60,7 +60,9 @@ def test_stop_groups_escalates_only_what_is_still_running():
     polite, stubborn = _started(POLITE), _started(STUBBORN)
     escalated = []
     try:
-        status = stop_groups([polite, stubborn], ((signal.SIGINT, 0.5), (signal.SIGTERM, 10.0)),
+        # 3 s for the polite one to exit on SIGINT: 0.5 s ran out once beside the other pytest-xdist worker
+        # (its interpreter's exit not done: it was signalled again); the stubborn one waits it out.
+        status = stop_groups([polite, stubborn], ((signal.SIGINT, 3.0), (signal.SIGTERM, 10.0)),
                              on_escalate=lambda p, sig: escalated.append((p.pid, sig)))
         assert escalated == [(stubborn.pid, signal.SIGTERM)]
         assert status[1] == -signal.SIGTERM and status[0] is not None and status[0] != -signal.SIGTERM
