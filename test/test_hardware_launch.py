@@ -141,6 +141,7 @@ def test_serial_rig_holds_the_pendulum_and_tracks_the_step(tmp_path):
     assert diag and all(d[2]["rig_backend"].startswith("serial:") for d in diag)
 
 
+@pytest.mark.alone
 @pytest.mark.parametrize("duration, stall_at", [
     (6.0, 2.5),  # the stall once the loop runs, 3.5 s after it for the recovery and the 1 Hz reports
     pytest.param(12.0, 5.0, marks=pytest.mark.soak),
@@ -149,11 +150,15 @@ def test_device_faults_are_reported_and_recovered(tmp_path, duration, stall_at):
     """A 200 ms firmware stall and 1 % corrupted bytes: ridden through (pendulum held, true state), ERROR (or
     the WARN that follows it) on /diagnostics, the link fault counted, the driver back to a working link.
 
-    Load: passes beside two CPU-bound processes and beside the other pytest-xdist worker's tests.  "Held" is
-    the suite's HELD_UP_RAD (0.1 rad), not the 0.05 of the clean run: for the 200 ms of the stall the plant
-    gets no reading and applies 0 V (the watchdog), and how far the pendulum swings meanwhile depends on where
-    the stall finds it; 0.050-0.064 rad was seen in 2 of ~10 runs beside load (1 % of the bytes corrupted:
-    every ~3rd sample lost on the link), the pendulum caught each time.  The 0.35 rad trip is a fall."""
+    "Held" is the suite's HELD_UP_RAD (0.1 rad), not the 0.05 of the clean run: for the 200 ms of the stall
+    the plant gets no reading and applies 0 V (the watchdog), and how far the pendulum swings meanwhile
+    depends on where the stall finds it (1 % of the bytes corrupted: every ~3rd sample is lost on the link).
+    The 0.35 rad trip is a fall.
+
+    Load: beside two CPU-bound processes 5 of 6 runs within 0.05 rad (the sixth's figure was not kept).  Marked ``alone`` (issue 25,
+    open): in six `make test` runs beside the other pytest-xdist worker's tests it swung to 0.064 rad once
+    and fell once (20 % overruns, the controller's trip at 0.36 rad after the stall): `make test` runs it
+    after the others."""
     summary, bag, log, _ = run(tmp_path, "--corrupt", "0.01", "--fault", f"stall@{stall_at:g}:200",
                                duration=duration)
     theta = true_theta(log, summary["duration_s"])

@@ -43,8 +43,11 @@ def test_end_group_escalates_and_reaps_the_group():
             os.killpg(proc.pid, signal.SIGKILL)
 
 
-# Exits on SIGINT (Python's default: KeyboardInterrupt), after saying it is up.
-POLITE = "import time; print('up', flush=True); time.sleep(60)"
+# Exits on SIGINT (KeyboardInterrupt), after saying it is up.  The handler is set explicitly: Python leaves
+# SIGINT ignored when it starts with it ignored, as every child of a background job of a non-interactive
+# shell does (a fresh-clone run started that way escalated the polite one too).
+POLITE = ("import signal, time; signal.signal(signal.SIGINT, signal.default_int_handler); print('up', flush=True); "
+          "time.sleep(60)")
 # Ignores SIGINT: only the second step ends it.
 STUBBORN = "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); print('up', flush=True); time.sleep(60)"
 
@@ -60,9 +63,7 @@ def test_stop_groups_escalates_only_what_is_still_running():
     polite, stubborn = _started(POLITE), _started(STUBBORN)
     escalated = []
     try:
-        # 3 s for the polite one to exit on SIGINT: 0.5 s ran out once beside the other pytest-xdist worker
-        # (its interpreter's exit not done: it was signalled again); the stubborn one waits it out.
-        status = stop_groups([polite, stubborn], ((signal.SIGINT, 3.0), (signal.SIGTERM, 10.0)),
+        status = stop_groups([polite, stubborn], ((signal.SIGINT, 0.5), (signal.SIGTERM, 10.0)),
                              on_escalate=lambda p, sig: escalated.append((p.pid, sig)))
         assert escalated == [(stubborn.pid, signal.SIGTERM)]
         assert status[1] == -signal.SIGTERM and status[0] is not None and status[0] != -signal.SIGTERM
