@@ -614,8 +614,14 @@ def test_sigint_stops_print_no_traceback(tmp_path, runs):
 # --------------------------------------------------------------------------- namespaces, a second graph, drivers
 
 
+@pytest.mark.alone
 def test_second_graph_refused_and_a_namespace_beside_it(tmp_path):
-    """Load: passed beside two CPU-bound processes (load average ~10), rig2's max |theta| 0.02 rad."""
+    """Load: passed beside two CPU-bound processes (load average ~10), rig2's max |theta| 0.02 rad.
+
+    Marked ``alone`` (issue 25, open): it runs two graphs, so beside the other pytest-xdist worker's graph
+    there are three on two CPUs; in a fresh-clone run rig2 then had to share the first graph's CPU 0 (the
+    other worker's graph claimed CPU 1), which two 500 Hz graphs do not reliably survive
+    (docs/reliability.md): `make test` runs it after the others."""
     env = ros_env(unique_domain_id(), ROS_LOG_DIR=str(tmp_path / "logs"))
     first = launch([], env)  # runs until stopped: rig2's whole run must fall inside it, however loaded the host
     out = Output(first)
