@@ -87,8 +87,12 @@ def _tiered(names, soak):
     return [pytest.param(n, marks=pytest.mark.soak) if n in soak else n for n in names]
 
 
+@pytest.mark.alone
 @pytest.mark.parametrize("name", _tiered(DRIVERS, SOAK_DRIVERS))
 def test_driver_passes_the_suite(tmp_path, name):
+    """Marked ``alone`` (issue 25, open): in a fresh-clone `make test` beside the other pytest-xdist worker's
+    tests the serial plant's readback of a -24 V command was 0 V (the clamp check: "-24 V -> +0 V"; 70
+    gaps over 1.5 periods, 478.7 Hz): `make test` runs it after the others."""
     driver, serial = DRIVERS[name]
     results, out = run_suite(tmp_path, driver, serial)
     failed = {k: v["figure"] for k, v in results.items() if v["passed"] is not True}
