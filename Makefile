@@ -18,7 +18,7 @@ JS_STAMP := $(JS_DIR)/node_modules/.stamp
 PYTEST_ARGS ?=
 # `make test` runs its tests in this many pytest-xdist worker processes (docs/testing.md: two on a 2-core
 # machine; each real-time check tolerates the other worker's test beside it), then the few marked `alone`
-# (not yet robust beside another running graph: issue 25) one at a time.  `make soak` runs one at a time.
+# (not yet robust beside another running graph or its load: issue 25) one at a time.  `make soak` runs one at a time.
 PYTEST_WORKERS ?= 2
 # the files holding `alone` tests: the second run collects only these (all 70 files take ~7 s to collect)
 ALONE_FILES = $(shell grep -l '^@pytest.mark.alone' test/test_*.py)

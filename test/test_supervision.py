@@ -655,8 +655,6 @@ def test_second_graph_refused_and_a_namespace_beside_it(tmp_path):
         finally:
             stop(rig2)
         assert status == 0, rig2_out.text()[-3000:]
-        import json
-
         summary = json.loads(rig2_out.lines[-1])
         print("rig2:", {k: summary.get(k) for k in ("max_abs_theta_rad", "samples", "source")})
         assert summary["max_abs_theta_rad"] < HELD_UP_RAD and summary["samples"]["voltage_cmd"] > 500

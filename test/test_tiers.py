@@ -20,7 +20,7 @@ def test_every_alone_mark_is_a_decorator_line_the_makefile_finds():
         for number, line in enumerate(path.read_text().splitlines(), 1):
             if re.search(r"mark\.alone\b", line) and not line.lstrip().startswith(("#", '"', "'")):
                 uses.append((path.name, number, line))
-    assert uses, "no test is marked alone: docs/testing.md names two"
+    assert uses, "no test is marked alone: docs/testing.md names them"
     odd = [u for u in uses if not u[2].startswith("@pytest.mark.alone")]
     assert not odd, f"marked alone but not by a '@pytest.mark.alone' line at the start of the line: {odd}"
     dry = subprocess.run(["make", "-n", "test"], cwd=ROOT, capture_output=True, text=True, timeout=60).stdout
